@@ -1,0 +1,3 @@
+//! Hertz contact law for grainpress.
+
+#![warn(missing_docs)]

@@ -1,0 +1,3 @@
+//! Gonzalez-Cuitino nonlocal contact law for grainpress.
+
+#![warn(missing_docs)]

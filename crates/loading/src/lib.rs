@@ -1,0 +1,3 @@
+//! Loading protocols: die compaction, two plates, box compression.
+
+#![warn(missing_docs)]

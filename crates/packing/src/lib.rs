@@ -1,0 +1,3 @@
+//! Ballistic deposition of sphere beds into a rigid die.
+
+#![warn(missing_docs)]

@@ -1,0 +1,3 @@
+//! Per-step statistics of a granular state: forces, pressures, coordination, distributions.
+
+#![warn(missing_docs)]
