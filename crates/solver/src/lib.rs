@@ -1,3 +1,19 @@
-//! Newton solver with line search and sparse linear solvers (faer) for grainpress.
+//! The nonlinear solver of grainpress: Newton with line search over sparse Jacobians.
+//!
+//! The solver sees residuals and sparse Jacobians, never particles. A [`Problem`] supplies
+//! r(u) and J(u) on a fixed [`CscPattern`]; a [`LinearSolver`] factorises (faer's sparse
+//! Cholesky or LU here; an iterative or multigrid solver fits the same trait); [`Newton`]
+//! iterates with Levenberg-Marquardt damping and a [`LineSearch`], and returns an
+//! [`Outcome`] whatever happens.
 
 #![warn(missing_docs)]
+
+pub mod line_search;
+pub mod linear;
+pub mod newton;
+pub mod sparse;
+
+pub use line_search::{Backtracking, LineSearch, Trial};
+pub use linear::{FaerCholesky, FaerLu, LinearCounters, LinearError, LinearSolver};
+pub use newton::{Damping, Evaluation, Newton, NewtonConfig, Outcome, PhaseTimes, Problem, Status};
+pub use sparse::CscPattern;

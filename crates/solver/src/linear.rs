@@ -1,0 +1,284 @@
+//! The linear-solver seam: symbolic analysis once per pattern, numeric factorisation per
+//! Newton iteration, solves.
+//!
+//! [`FaerCholesky`] (symmetric positive definite, lower triangle) and [`FaerLu`] (general)
+//! fill it with faer's sparse direct solvers. An iterative or multigrid solver implements the
+//! same trait: `factor` then builds its preconditioner, `solve` iterates.
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use faer::linalg::solvers::SolveCore;
+use faer::sparse::linalg::solvers::{Llt, Lu, SymbolicLlt, SymbolicLu};
+use faer::sparse::{SparseColMatRef, SymbolicSparseColMatRef};
+use faer::{Conj, MatMut, Side};
+use grainpress_core::Real;
+use serde::Serialize;
+
+use crate::sparse::CscPattern;
+
+/// A linear-solver failure.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum LinearError {
+    /// The matrix is not positive definite (a Cholesky pivot was not positive).
+    #[error("matrix is not positive definite")]
+    NotPositiveDefinite,
+    /// The matrix is numerically singular.
+    #[error("matrix is singular")]
+    Singular,
+    /// `factor` or `solve` was called before `analyze`, or sizes disagree.
+    #[error("linear solver misuse: {0}")]
+    Usage(&'static str),
+    /// The backend failed for another reason (out of memory, ...).
+    #[error("linear solver failed: {0}")]
+    Backend(String),
+}
+
+/// Work counters of a linear solver, reported in run summaries.
+#[derive(Clone, Debug, Default, Serialize, PartialEq)]
+pub struct LinearCounters {
+    /// Symbolic analyses (orderings) performed.
+    pub symbolic: u64,
+    /// Numeric factorisations attempted.
+    pub numeric: u64,
+    /// Numeric factorisations that failed (not positive definite, singular).
+    pub numeric_failed: u64,
+    /// Solves performed.
+    pub solves: u64,
+    /// Seconds spent in symbolic analysis.
+    pub symbolic_s: f64,
+    /// Seconds spent in numeric factorisation.
+    pub numeric_s: f64,
+    /// Seconds spent in solves.
+    pub solve_s: f64,
+}
+
+impl LinearCounters {
+    /// Adds `other` into `self`.
+    pub fn accumulate(&mut self, other: &LinearCounters) {
+        self.symbolic += other.symbolic;
+        self.numeric += other.numeric;
+        self.numeric_failed += other.numeric_failed;
+        self.solves += other.solves;
+        self.symbolic_s += other.symbolic_s;
+        self.numeric_s += other.numeric_s;
+        self.solve_s += other.solve_s;
+    }
+}
+
+/// A sparse linear solver for A x = b with A of a fixed pattern.
+pub trait LinearSolver: Send {
+    /// Short name for reports.
+    fn name(&self) -> &'static str;
+    /// Symbolic analysis of `pattern`; skipped when the same pattern was analysed last.
+    fn analyze(&mut self, pattern: &Arc<CscPattern>) -> Result<(), LinearError>;
+    /// Numeric factorisation (or preconditioner set-up) of the matrix with `values`.
+    fn factor(&mut self, values: &[Real]) -> Result<(), LinearError>;
+    /// Solves in place: `rhs` becomes the solution.
+    fn solve(&mut self, rhs: &mut [Real]) -> Result<(), LinearError>;
+    /// Work counters so far.
+    fn counters(&self) -> &LinearCounters;
+}
+
+fn symbolic_view(p: &CscPattern) -> SymbolicSparseColMatRef<'_, usize> {
+    SymbolicSparseColMatRef::new_checked(p.n(), p.n(), p.col_ptr(), None, p.row_idx())
+}
+
+/// Sparse Cholesky LL^T of a symmetric positive definite matrix stored as its lower triangle.
+#[derive(Default)]
+pub struct FaerCholesky {
+    pattern: Option<Arc<CscPattern>>,
+    symbolic: Option<SymbolicLlt<usize>>,
+    numeric: Option<Llt<usize, Real>>,
+    counters: LinearCounters,
+}
+
+impl LinearSolver for FaerCholesky {
+    fn name(&self) -> &'static str {
+        "faer-cholesky"
+    }
+
+    fn analyze(&mut self, pattern: &Arc<CscPattern>) -> Result<(), LinearError> {
+        if self.pattern.as_ref().is_some_and(|p| Arc::ptr_eq(p, pattern)) {
+            return Ok(());
+        }
+        let t = Instant::now();
+        let sym = SymbolicLlt::try_new(symbolic_view(pattern), Side::Lower)
+            .map_err(|e| LinearError::Backend(format!("{e:?}")))?;
+        self.counters.symbolic += 1;
+        self.counters.symbolic_s += t.elapsed().as_secs_f64();
+        self.symbolic = Some(sym);
+        self.pattern = Some(pattern.clone());
+        self.numeric = None;
+        Ok(())
+    }
+
+    fn factor(&mut self, values: &[Real]) -> Result<(), LinearError> {
+        let (Some(p), Some(sym)) = (&self.pattern, &self.symbolic) else {
+            return Err(LinearError::Usage("factor before analyze"));
+        };
+        if values.len() != p.nnz() {
+            return Err(LinearError::Usage("value array does not match the pattern"));
+        }
+        let t = Instant::now();
+        self.counters.numeric += 1;
+        let mat = SparseColMatRef::new(symbolic_view(p), values);
+        let res = Llt::try_new_with_symbolic(sym.clone(), mat, Side::Lower);
+        self.counters.numeric_s += t.elapsed().as_secs_f64();
+        match res {
+            Ok(f) => {
+                self.numeric = Some(f);
+                Ok(())
+            }
+            Err(_) => {
+                self.counters.numeric_failed += 1;
+                self.numeric = None;
+                Err(LinearError::NotPositiveDefinite)
+            }
+        }
+    }
+
+    fn solve(&mut self, rhs: &mut [Real]) -> Result<(), LinearError> {
+        let f = self.numeric.as_ref().ok_or(LinearError::Usage("solve before factor"))?;
+        let t = Instant::now();
+        let n = rhs.len();
+        f.solve_in_place_with_conj(Conj::No, MatMut::from_column_major_slice_mut(rhs, n, 1));
+        self.counters.solves += 1;
+        self.counters.solve_s += t.elapsed().as_secs_f64();
+        Ok(())
+    }
+
+    fn counters(&self) -> &LinearCounters {
+        &self.counters
+    }
+}
+
+/// Sparse LU with partial pivoting of a general square matrix (full pattern stored).
+#[derive(Default)]
+pub struct FaerLu {
+    pattern: Option<Arc<CscPattern>>,
+    symbolic: Option<SymbolicLu<usize>>,
+    numeric: Option<Lu<usize, Real>>,
+    counters: LinearCounters,
+}
+
+impl LinearSolver for FaerLu {
+    fn name(&self) -> &'static str {
+        "faer-lu"
+    }
+
+    fn analyze(&mut self, pattern: &Arc<CscPattern>) -> Result<(), LinearError> {
+        if self.pattern.as_ref().is_some_and(|p| Arc::ptr_eq(p, pattern)) {
+            return Ok(());
+        }
+        let t = Instant::now();
+        let sym = SymbolicLu::try_new(symbolic_view(pattern))
+            .map_err(|e| LinearError::Backend(format!("{e:?}")))?;
+        self.counters.symbolic += 1;
+        self.counters.symbolic_s += t.elapsed().as_secs_f64();
+        self.symbolic = Some(sym);
+        self.pattern = Some(pattern.clone());
+        self.numeric = None;
+        Ok(())
+    }
+
+    fn factor(&mut self, values: &[Real]) -> Result<(), LinearError> {
+        let (Some(p), Some(sym)) = (&self.pattern, &self.symbolic) else {
+            return Err(LinearError::Usage("factor before analyze"));
+        };
+        if values.len() != p.nnz() {
+            return Err(LinearError::Usage("value array does not match the pattern"));
+        }
+        let t = Instant::now();
+        self.counters.numeric += 1;
+        let mat = SparseColMatRef::new(symbolic_view(p), values);
+        let res = Lu::try_new_with_symbolic(sym.clone(), mat);
+        self.counters.numeric_s += t.elapsed().as_secs_f64();
+        match res {
+            Ok(f) => {
+                self.numeric = Some(f);
+                Ok(())
+            }
+            Err(_) => {
+                self.counters.numeric_failed += 1;
+                self.numeric = None;
+                Err(LinearError::Singular)
+            }
+        }
+    }
+
+    fn solve(&mut self, rhs: &mut [Real]) -> Result<(), LinearError> {
+        let f = self.numeric.as_ref().ok_or(LinearError::Usage("solve before factor"))?;
+        let t = Instant::now();
+        let n = rhs.len();
+        f.solve_in_place_with_conj(Conj::No, MatMut::from_column_major_slice_mut(rhs, n, 1));
+        self.counters.solves += 1;
+        self.counters.solve_s += t.elapsed().as_secs_f64();
+        if rhs.iter().all(|v| v.is_finite()) { Ok(()) } else { Err(LinearError::Singular) }
+    }
+
+    fn counters(&self) -> &LinearCounters {
+        &self.counters
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn laplacian(n: usize, lower_only: bool) -> (Arc<CscPattern>, Vec<(usize, usize, Real)>) {
+        let mut e = vec![];
+        for i in 0..n {
+            e.push((i, i, 2.5));
+            if i + 1 < n {
+                e.push((i + 1, i, -1.0));
+                if !lower_only {
+                    e.push((i, i + 1, -1.0));
+                }
+            }
+        }
+        (CscPattern::from_entries(n, e.iter().map(|&(r, c, _)| (r, c)).collect()), e)
+    }
+
+    fn values(p: &CscPattern, e: &[(usize, usize, Real)]) -> Vec<Real> {
+        let mut v = vec![0.0; p.nnz()];
+        for &(r, c, a) in e {
+            v[p.find(r, c).unwrap()] += a;
+        }
+        v
+    }
+
+    #[test]
+    fn cholesky_and_lu_solve_and_reuse_symbolic() {
+        for lower in [true, false] {
+            let (p, e) = laplacian(50, lower);
+            let v = values(&p, &e);
+            let x: Vec<Real> = (0..50).map(|i| (i as Real * 0.37).sin()).collect();
+            let mut b = vec![0.0; 50];
+            p.matvec(&v, &x, &mut b, lower);
+            let mut solver: Box<dyn LinearSolver> =
+                if lower { Box::new(FaerCholesky::default()) } else { Box::new(FaerLu::default()) };
+            for _ in 0..2 {
+                solver.analyze(&p).unwrap();
+                solver.factor(&v).unwrap();
+                let mut y = b.clone();
+                solver.solve(&mut y).unwrap();
+                let err = x.iter().zip(&y).map(|(a, b)| (a - b).abs()).fold(0.0, Real::max);
+                assert!(err < 1e-12, "{err}");
+            }
+            assert_eq!(solver.counters().symbolic, 1);
+            assert_eq!(solver.counters().numeric, 2);
+        }
+    }
+
+    #[test]
+    fn cholesky_reports_indefinite_matrix() {
+        let (p, mut e) = laplacian(10, true);
+        e[0].2 = -3.0;
+        let v = values(&p, &e);
+        let mut s = FaerCholesky::default();
+        s.analyze(&p).unwrap();
+        assert_eq!(s.factor(&v), Err(LinearError::NotPositiveDefinite));
+        assert_eq!(s.counters().numeric_failed, 1);
+    }
+}
