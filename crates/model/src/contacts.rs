@@ -1,0 +1,121 @@
+//! Candidate contacts: pairs of bodies closer than a margin, kept until bodies have moved
+//! by half the margin (a Verlet list), so the Jacobian pattern stays fixed in between.
+
+use grainpress_contact::{ContactPair, Counterpart, Particle};
+use grainpress_core::{Real, Vec3};
+use grainpress_geom::{NeighbourSearch, Wall, WallShape};
+
+use crate::scene::Scene;
+
+/// What particle `i` of a contact touches.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Other {
+    /// Particle `j` (always `j > i`).
+    Particle(u32),
+    /// Wall with this index in [`Scene::walls`].
+    Wall(u32),
+}
+
+/// A candidate contact.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Contact {
+    /// The particle.
+    pub i: u32,
+    /// What it may touch.
+    pub other: Other,
+    /// What the contact law sees of the two bodies.
+    pub pair: ContactPair,
+}
+
+/// The candidate contacts of a scene and the positions they were found at.
+#[derive(Clone, Debug, Default)]
+pub struct ContactList {
+    /// Particle-particle candidates first (sorted by (i, j)), then particle-wall ones.
+    pub contacts: Vec<Contact>,
+    /// Number of particle-particle candidates at the front of `contacts`.
+    pub n_pairs: usize,
+    margin: Real,
+    ref_centers: Vec<Vec3>,
+    ref_walls: Vec<Wall>,
+}
+
+fn particle(scene: &Scene, i: usize) -> Particle {
+    Particle { radius: scene.radii[i], material: scene.materials[i] }
+}
+
+impl ContactList {
+    /// Finds all pairs whose gap is below `margin`.
+    pub fn build(scene: &Scene, search: &mut NeighbourSearch, margin: Real) -> Self {
+        let pairs = search.sphere_pairs(&scene.centers, &scene.radii, margin);
+        let walls = search.wall_pairs(&scene.centers, &scene.radii, &scene.walls, margin);
+        let mut contacts = Vec::with_capacity(pairs.len() + walls.len());
+        for [i, j] in pairs {
+            let pair = ContactPair {
+                a: particle(scene, i as usize),
+                b: Counterpart::Particle(particle(scene, j as usize)),
+            };
+            contacts.push(Contact { i, other: Other::Particle(j), pair });
+        }
+        let n_pairs = contacts.len();
+        for (i, w) in walls {
+            let b = match scene.walls[w as usize].shape {
+                WallShape::Plane { .. } => Counterpart::Plane,
+                WallShape::CylinderInside { radius } => Counterpart::CylinderInside { radius },
+            };
+            contacts.push(Contact {
+                i,
+                other: Other::Wall(w),
+                pair: ContactPair { a: particle(scene, i as usize), b },
+            });
+        }
+        Self {
+            contacts,
+            n_pairs,
+            margin,
+            ref_centers: scene.centers.clone(),
+            ref_walls: scene.walls.clone(),
+        }
+    }
+
+    /// True when some body may have moved far enough for a contact to be missing: two
+    /// particles can have closed a gap by twice the largest particle displacement since
+    /// `build`, a particle and a wall by that displacement plus the wall's; stale when either
+    /// reaches 90 % of the margin (or the scene changed size).
+    pub fn is_stale(&self, scene: &Scene) -> bool {
+        if self.ref_centers.len() != scene.len() || self.ref_walls.len() != scene.walls.len() {
+            return true;
+        }
+        let dx = self
+            .ref_centers
+            .iter()
+            .zip(&scene.centers)
+            .map(|(a, b)| (a - b).norm())
+            .fold(0.0, Real::max);
+        let dw = self
+            .ref_walls
+            .iter()
+            .zip(&scene.walls)
+            .map(|(a, b)| match (a.shape, b.shape) {
+                (WallShape::Plane { point: p, .. }, WallShape::Plane { point: q, .. }) => {
+                    (p - q).norm()
+                }
+                (
+                    WallShape::CylinderInside { radius: r },
+                    WallShape::CylinderInside { radius: s },
+                ) => (r - s).abs(),
+                _ => Real::INFINITY,
+            })
+            .fold(0.0, Real::max);
+        (2.0 * dx).max(dx + dw) > 0.9 * self.margin
+    }
+
+    /// Number of candidates.
+    pub fn len(&self) -> usize {
+        self.contacts.len()
+    }
+
+    /// True when there is no candidate.
+    pub fn is_empty(&self) -> bool {
+        self.contacts.is_empty()
+    }
+}

@@ -1,0 +1,170 @@
+//! Residual and Jacobian of the equilibrium equations (2a) for pairwise laws.
+//!
+//! Unknowns: the sphere centres, `u[3i..3i+3] = x_i`. The residual is minus the net force on
+//! each sphere, which is the gradient of the contact energy; the Jacobian is its Hessian,
+//! symmetric, stored as its lower triangle. For a sphere pair with n = (x_i - x_j)/r,
+//! overlap h = R_i + R_j - r and normal force P(h), stiffness k = dP/dh:
+//!
+//! ```text
+//! K_ii = K_jj = -K_ij = k n n^T - (P / r) (I - n n^T)
+//! ```
+//!
+//! and for a wall of signed distance g (gradient nu, Hessian G), h = R_i - g:
+//! K_ii += k nu nu^T - P G.
+
+use std::sync::Arc;
+
+use grainpress_contact::ContactLaw;
+use grainpress_core::{Mat3, Real, Vec3};
+use grainpress_solver::CscPattern;
+
+use crate::contacts::{ContactList, Other};
+use crate::scene::Scene;
+
+/// Lower-triangle slots of the symmetric Jacobian, per particle and per pair candidate.
+#[derive(Debug, Clone)]
+pub struct PairwiseLayout {
+    /// The pattern.
+    pub pattern: Arc<CscPattern>,
+    /// Slots of the lower triangle of each diagonal block, order (0,0),(1,0),(2,0),(1,1),(2,1),(2,2).
+    pub diag: Vec<[usize; 6]>,
+    /// Slots of block (j, i) of each pair candidate (rows of j, columns of i), row-major.
+    pub off: Vec<[usize; 9]>,
+}
+
+const LOWER: [(usize, usize); 6] = [(0, 0), (1, 0), (2, 0), (1, 1), (2, 1), (2, 2)];
+
+impl PairwiseLayout {
+    /// Builds the pattern for `n` particles and the candidates of `list`.
+    pub fn new(n: usize, list: &ContactList) -> Self {
+        let mut e = Vec::with_capacity(6 * n + 9 * list.n_pairs);
+        for i in 0..n {
+            e.extend(LOWER.iter().map(|&(a, b)| (3 * i + a, 3 * i + b)));
+        }
+        for c in &list.contacts[..list.n_pairs] {
+            let (i, j) = match c.other {
+                Other::Particle(j) => (c.i as usize, j as usize),
+                Other::Wall(_) => unreachable!("walls come after pairs"),
+            };
+            for a in 0..3 {
+                for b in 0..3 {
+                    e.push((3 * j + a, 3 * i + b));
+                }
+            }
+        }
+        let pattern = CscPattern::from_entries(3 * n, e);
+        let find = |r, c| pattern.find(r, c).expect("entry in pattern");
+        let diag = (0..n).map(|i| LOWER.map(|(a, b)| find(3 * i + a, 3 * i + b))).collect();
+        let off = list.contacts[..list.n_pairs]
+            .iter()
+            .map(|c| {
+                let (i, j) = (c.i as usize, match c.other {
+                    Other::Particle(j) => j as usize,
+                    Other::Wall(_) => unreachable!(),
+                });
+                let mut s = [0; 9];
+                for a in 0..3 {
+                    for b in 0..3 {
+                        s[3 * a + b] = find(3 * j + a, 3 * i + b);
+                    }
+                }
+                s
+            })
+            .collect();
+        Self { pattern, diag, off }
+    }
+}
+
+fn add_lower(jac: &mut [Real], slots: &[usize; 6], k: &Mat3) {
+    for (s, &(a, b)) in slots.iter().zip(LOWER.iter()) {
+        jac[*s] += k[(a, b)];
+    }
+}
+
+/// Tangent of a normal force P n along a unit direction n between points at distance r.
+pub(crate) fn pair_tangent(n: &Vec3, r: Real, p: Real, k: Real) -> Mat3 {
+    let nn = n * n.transpose();
+    nn * k - (Mat3::identity() - nn) * (p / r)
+}
+
+/// Totals of one evaluation.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Totals {
+    /// Stored energy, if every contact's law has one.
+    pub energy: Option<Real>,
+    /// Sum of contact forces of closed contacts.
+    pub force_sum: Real,
+    /// Number of closed contacts.
+    pub closed: usize,
+}
+
+/// Evaluates residual (minus the net force per sphere) and, if asked, the Jacobian.
+pub fn evaluate(
+    scene: &Scene,
+    law: &dyn ContactLaw,
+    list: &ContactList,
+    layout: &PairwiseLayout,
+    u: &[Real],
+    r: &mut [Real],
+    mut jac: Option<&mut [Real]>,
+) -> Totals {
+    r.iter_mut().for_each(|v| *v = 0.0);
+    if let Some(j) = jac.as_deref_mut() {
+        j.iter_mut().for_each(|v| *v = 0.0);
+    }
+    let x = |i: usize| Vec3::new(u[3 * i], u[3 * i + 1], u[3 * i + 2]);
+    let mut tot = Totals { energy: Some(0.0), ..Default::default() };
+    for (ci, c) in list.contacts.iter().enumerate() {
+        let i = c.i as usize;
+        let xi = x(i);
+        match c.other {
+            Other::Particle(j) => {
+                let j = j as usize;
+                let d = xi - x(j);
+                let dist = d.norm();
+                let h = scene.radii[i] + scene.radii[j] - dist;
+                if h <= 0.0 || dist == 0.0 {
+                    continue;
+                }
+                let n = d / dist;
+                let nf = law.normal_force(&c.pair, h);
+                tot.energy = tot.energy.zip(law.energy(&c.pair, h)).map(|(a, b)| a + b);
+                tot.force_sum += nf.force;
+                tot.closed += 1;
+                for a in 0..3 {
+                    r[3 * i + a] -= nf.force * n[a];
+                    r[3 * j + a] += nf.force * n[a];
+                }
+                if let Some(jm) = jac.as_deref_mut() {
+                    let k = pair_tangent(&n, dist, nf.force, nf.stiffness);
+                    add_lower(jm, &layout.diag[i], &k);
+                    add_lower(jm, &layout.diag[j], &k);
+                    for (s, v) in layout.off[ci].iter().zip(k.transpose().iter()) {
+                        jm[*s] -= v;
+                    }
+                }
+            }
+            Other::Wall(w) => {
+                let wall = &scene.walls[w as usize];
+                let h = scene.radii[i] - wall.signed_distance(&xi);
+                if h <= 0.0 {
+                    continue;
+                }
+                let nu = wall.normal_at(&xi);
+                let nf = law.normal_force(&c.pair, h);
+                tot.energy = tot.energy.zip(law.energy(&c.pair, h)).map(|(a, b)| a + b);
+                tot.force_sum += nf.force;
+                tot.closed += 1;
+                for a in 0..3 {
+                    r[3 * i + a] -= nf.force * nu[a];
+                }
+                if let Some(jm) = jac.as_deref_mut() {
+                    let k = nu * nu.transpose() * nf.stiffness
+                        - wall.distance_hessian(&xi) * nf.force;
+                    add_lower(jm, &layout.diag[i], &k);
+                }
+            }
+        }
+    }
+    tot
+}
