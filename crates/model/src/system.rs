@@ -85,6 +85,15 @@ pub struct System {
     pub counters: SystemCounters,
 }
 
+/// Everything that evolves during a run: enough to resume it exactly.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct State {
+    /// Sphere centres.
+    pub centers: Vec<Vec3>,
+    /// Walls (positions of moving walls).
+    pub walls: Vec<grainpress_geom::Wall>,
+}
+
 /// Converged state of one contact.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ContactState {
@@ -118,6 +127,17 @@ impl System {
         };
         s.rebuild();
         s
+    }
+
+    /// A copy of the evolving state.
+    pub fn save_state(&self) -> State {
+        State { centers: self.scene.centers.clone(), walls: self.scene.walls.clone() }
+    }
+
+    /// Restores a state saved by [`System::save_state`].
+    pub fn restore_state(&mut self, state: &State) {
+        self.scene.centers.clone_from(&state.centers);
+        self.scene.walls.clone_from(&state.walls);
     }
 
     /// The contact law.

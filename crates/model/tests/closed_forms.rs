@@ -119,11 +119,11 @@ fn assembled_tangent_matches_central_differences() {
     // A cluster with overlaps against a plane and a cylinder.
     let centers = vec![
         Vec3::new(0.0, 0.0, 0.98 * R),
-        Vec3::new(1.9 * R, 0.1 * R, 1.0 * R),
+        Vec3::new(1.9 * R, 0.1 * R, 0.995 * R),
         Vec3::new(0.9 * R, 1.6 * R, 1.1 * R),
         Vec3::new(1.0 * R, 0.5 * R, 2.6 * R),
     ];
-    let walls = vec![Wall::plane("bottom", Vec3::zeros(), Vec3::z()), Wall::cylinder_inside("die", 2.95 * R)];
+    let walls = vec![Wall::plane("bottom", Vec3::zeros(), Vec3::z()), Wall::cylinder_inside("die", 2.85 * R)];
     let sys = System::new(scene(centers, walls), Box::new(Hertz), SystemConfig::default());
     let mut p = sys.problem();
     let u0 = sys.unknowns();

@@ -1,0 +1,301 @@
+//! Die compaction (physics.md 5.1): a rigid cylinder around the z axis, a rigid bottom at
+//! z = 0 and a rigid flat punch at z = H moved down in equal steps from the top of the bed
+//! to the height of a target relative density. Every step starts from the previous
+//! equilibrium (with a predictor) and must reach static equilibrium; a step that does not
+//! converge is cut into halves, down to `max_cuts` times, and the cut is reported.
+
+use std::f64::consts::PI;
+
+use grainpress_core::{Real, Vec3};
+use grainpress_geom::{Wall, WallShape};
+use grainpress_model::{Scene, SolveReport, System};
+use grainpress_solver::{LinearSolver, Newton, Status};
+use serde::{Deserialize, Serialize};
+
+use crate::LoadingError;
+
+/// Wall indices of a die scene built by [`die_scene`].
+pub const BOTTOM: usize = 0;
+/// Index of the die wall.
+pub const DIE: usize = 1;
+/// Index of the punch.
+pub const PUNCH: usize = 2;
+/// Wall names, in index order.
+pub const WALL_NAMES: [&str; 3] = ["bottom", "die", "punch"];
+
+/// Configuration of a die compaction: `[protocol.die]`.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DieCompaction {
+    /// Number of equal punch displacements.
+    pub steps: usize,
+    /// Relative density at the last step.
+    pub rho_end: Real,
+    /// Largest number of halvings of one load step before giving up.
+    pub max_cuts: u32,
+}
+
+impl Default for DieCompaction {
+    fn default() -> Self {
+        Self { steps: 125, rho_end: 1.0, max_cuts: 6 }
+    }
+}
+
+impl DieCompaction {
+    /// Checks the fields, naming the first wrong one.
+    pub fn validate(&self) -> Result<(), grainpress_core::InvalidParameter> {
+        use grainpress_core::InvalidParameter as E;
+        if self.steps == 0 || self.steps > 1_000_000 {
+            return Err(E::new("steps", self.steps as Real, "expected 1 <= steps <= 1000000"));
+        }
+        if !(self.rho_end.is_finite() && self.rho_end > 0.0 && self.rho_end <= 1.5) {
+            return Err(E::new("rho_end", self.rho_end, "expected 0 < rho_end <= 1.5"));
+        }
+        if self.max_cuts > 20 {
+            return Err(E::new("max_cuts", self.max_cuts as Real, "expected max_cuts <= 20"));
+        }
+        Ok(())
+    }
+}
+
+/// The walls of a die of radius `die_radius` whose punch is at height `h`.
+pub fn die_walls(die_radius: Real, h: Real) -> Vec<Wall> {
+    vec![
+        Wall::plane(WALL_NAMES[BOTTOM], Vec3::zeros(), Vec3::z()),
+        Wall::cylinder_inside(WALL_NAMES[DIE], die_radius),
+        Wall::plane(WALL_NAMES[PUNCH], Vec3::new(0.0, 0.0, h), -Vec3::z()),
+    ]
+}
+
+/// Puts the spheres of `scene` (its walls are replaced) into a die; the punch starts at
+/// H0 = max(z + r).
+pub fn die_scene(mut scene: Scene, die_radius: Real) -> Scene {
+    let h0 = scene.centers.iter().zip(&scene.radii).map(|(c, r)| c.z + r).fold(0.0, Real::max);
+    scene.walls = die_walls(die_radius, h0);
+    scene
+}
+
+/// Current punch height of a die scene.
+pub fn punch_height(scene: &Scene) -> Real {
+    match scene.walls[PUNCH].shape {
+        WallShape::Plane { point, .. } => point.z,
+        WallShape::CylinderInside { .. } => Real::NAN,
+    }
+}
+
+/// Die radius of a die scene.
+pub fn die_radius(scene: &Scene) -> Real {
+    match scene.walls[DIE].shape {
+        WallShape::CylinderInside { radius } => radius,
+        WallShape::Plane { .. } => Real::NAN,
+    }
+}
+
+/// Relative density: undeformed sphere volume over the die volume below the punch.
+pub fn relative_density(scene: &Scene, h: Real) -> Real {
+    let v: Real = scene.radii.iter().map(|r| 4.0 / 3.0 * PI * r * r * r).sum();
+    let rd = die_radius(scene);
+    v / (PI * rd * rd * h)
+}
+
+/// Punch height at which the relative density is `rho`.
+pub fn height_for_density(scene: &Scene, rho: Real) -> Real {
+    let v: Real = scene.radii.iter().map(|r| 4.0 / 3.0 * PI * r * r * r).sum();
+    let rd = die_radius(scene);
+    v / (PI * rd * rd * rho)
+}
+
+fn set_punch(scene: &mut Scene, h: Real) {
+    scene.walls[PUNCH] = Wall::plane(WALL_NAMES[PUNCH], Vec3::new(0.0, 0.0, h), -Vec3::z());
+}
+
+/// What the protocol reports after each recorded step.
+#[derive(Clone, Debug, Serialize)]
+pub struct StepRecord {
+    /// Load step, 1-based.
+    pub step: usize,
+    /// Punch height, metres.
+    pub height: Real,
+    /// Relative density.
+    pub rho: Real,
+    /// Newton iterations spent on this step, including cut sub-steps and failed attempts.
+    pub newton_iters: usize,
+    /// Number of sub-steps the step was cut into (1 = not cut).
+    pub substeps: usize,
+    /// Convergence measure at the end (<= 1 converged).
+    pub final_error: Real,
+    /// Neighbour-list rebuilds during the step.
+    pub rebuilds: usize,
+}
+
+/// Why a die compaction stopped before its last step.
+#[derive(Clone, Debug, Serialize)]
+pub struct Stop {
+    /// The step that could not be solved.
+    pub step: usize,
+    /// Solver status of the last attempt.
+    pub status: Status,
+    /// Newton iterations of the last attempt.
+    pub iterations: usize,
+    /// Residual norm at the end of the last attempt.
+    pub residual: Real,
+    /// Convergence measure at the end of the last attempt.
+    pub error: Real,
+}
+
+/// Summary of a compaction.
+#[derive(Clone, Debug, Serialize)]
+pub struct DieSummary {
+    /// Steps completed.
+    pub steps_done: usize,
+    /// Steps asked for.
+    pub steps: usize,
+    /// Initial punch height H0.
+    pub h0: Real,
+    /// Initial relative density.
+    pub rho0: Real,
+    /// Total Newton iterations.
+    pub newton_iters_total: usize,
+    /// Load-step cuts in total.
+    pub cutbacks: usize,
+    /// Set when the run stopped early; the system then holds the last converged state.
+    pub stopped: Option<Stop>,
+}
+
+/// Runs the compaction on `system` (a die scene), calling `on_step` after every converged
+/// load step with the system at equilibrium.
+pub fn run<F>(
+    cfg: &DieCompaction,
+    system: &mut System,
+    newton: &Newton,
+    linear: &mut dyn LinearSolver,
+    mut on_step: F,
+) -> Result<DieSummary, LoadingError>
+where
+    F: FnMut(&System, &StepRecord) -> Result<(), LoadingError>,
+{
+    cfg.validate().map_err(LoadingError::Config)?;
+    let h0 = punch_height(&system.scene);
+    let h_end = height_for_density(&system.scene, cfg.rho_end);
+    let mut summary = DieSummary {
+        steps_done: 0,
+        steps: cfg.steps,
+        h0,
+        rho0: relative_density(&system.scene, h0),
+        newton_iters_total: 0,
+        cutbacks: 0,
+        stopped: None,
+    };
+    if h_end >= h0 {
+        return Err(LoadingError::NothingToDo { rho_end: cfg.rho_end, rho0: summary.rho0 });
+    }
+    let dh = (h0 - h_end) / cfg.steps as Real;
+    // Increment of the last converged step, for the secant predictor.
+    let mut last_increment: Option<Vec<Vec3>> = None;
+    for step in 1..=cfg.steps {
+        let _span = tracing::info_span!("load_step", step).entered();
+        let h_start = punch_height(&system.scene);
+        let h_target = h0 - dh * step as Real;
+        let saved = system.save_state();
+        let mut iters = 0;
+        let mut rebuilds = 0;
+        let mut cuts = 0;
+        let mut done: Option<(usize, SolveReport)> = None;
+        let mut last_fail: Option<SolveReport> = None;
+        while cuts <= cfg.max_cuts {
+            let parts = 1usize << cuts;
+            system.restore_state(&saved);
+            let mut ok = true;
+            let mut report = None;
+            for k in 1..=parts {
+                let h_prev = punch_height(&system.scene);
+                let h = h_start + (h_target - h_start) * k as Real / parts as Real;
+                predict(system, last_increment.as_deref(), h_prev, h, dh);
+                set_punch(&mut system.scene, h);
+                let before = system.scene.centers.clone();
+                let rep = system.solve(newton, linear);
+                iters += rep.iterations;
+                rebuilds += rep.rebuilds;
+                if !rep.outcome.converged() {
+                    ok = false;
+                    last_fail = Some(rep);
+                    break;
+                }
+                // Secant predictor input: the increment of this (sub-)step, scaled per dh.
+                let scale = dh / (h_prev - h);
+                last_increment = Some(
+                    system.scene.centers.iter().zip(&before).map(|(a, b)| (a - b) * scale).collect(),
+                );
+                report = Some(rep);
+            }
+            if ok {
+                done = report.map(|r| (parts, r));
+                break;
+            }
+            cuts += 1;
+            last_increment = None;
+            if cuts <= cfg.max_cuts {
+                let f = last_fail.as_ref().expect("failure report");
+                tracing::warn!(
+                    step,
+                    status = ?f.outcome.status,
+                    iterations = f.outcome.iterations,
+                    error = f.outcome.final_error(),
+                    "load step did not converge; cutting it into {} sub-steps",
+                    1usize << cuts
+                );
+            }
+        }
+        summary.newton_iters_total += iters;
+        match done {
+            Some((parts, rep)) => {
+                summary.cutbacks += cuts as usize;
+                summary.steps_done = step;
+                let rec = StepRecord {
+                    step,
+                    height: h_target,
+                    rho: relative_density(&system.scene, h_target),
+                    newton_iters: iters,
+                    substeps: parts,
+                    final_error: rep.outcome.final_error(),
+                    rebuilds,
+                };
+                on_step(system, &rec)?;
+            }
+            None => {
+                system.restore_state(&saved);
+                let f = last_fail.expect("failure report");
+                summary.stopped = Some(Stop {
+                    step,
+                    status: f.outcome.status,
+                    iterations: f.outcome.iterations,
+                    residual: f.outcome.residual_norms.last().copied().unwrap_or(Real::NAN),
+                    error: f.outcome.final_error(),
+                });
+                tracing::error!(step, "load step failed after {} cuts; stopping", cfg.max_cuts);
+                break;
+            }
+        }
+    }
+    Ok(summary)
+}
+
+/// Predicts the positions at punch height `h` from the equilibrium at `h_prev`: the last
+/// converged increment extrapolated (secant) when there is one, otherwise an affine
+/// compression of the z coordinates.
+fn predict(system: &mut System, last: Option<&[Vec3]>, h_prev: Real, h: Real, dh: Real) {
+    match last {
+        Some(inc) => {
+            let s = (h_prev - h) / dh;
+            for (x, d) in system.scene.centers.iter_mut().zip(inc) {
+                *x += d * s;
+            }
+        }
+        None => {
+            let f = h / h_prev;
+            for x in system.scene.centers.iter_mut() {
+                x.z *= f;
+            }
+        }
+    }
+}
