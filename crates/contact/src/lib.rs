@@ -167,6 +167,12 @@ pub trait ContactLaw: Send + Sync + Debug {
     fn nonlocal(&self) -> Option<&dyn NonlocalCoupling> {
         None
     }
+
+    /// Called once when a scene is set up, with the materials it holds, so that a law can
+    /// build its per-material tables before any evaluation.
+    fn prepare(&mut self, materials: &[Material]) {
+        let _ = materials;
+    }
 }
 
 /// A law could not be built from its configuration.
@@ -225,6 +231,16 @@ pub fn hertz_force(pair: &ContactPair, h: Real) -> NormalForce {
     let nh = hertz_coefficient(pair);
     let sh = h.sqrt();
     NormalForce { force: nh * h * sh, stiffness: 1.5 * nh * sh }
+}
+
+/// Hertz's contact radius a = sqrt(R* h) and da/dh; zero for h <= 0.
+pub fn hertz_contact_radius(pair: &ContactPair, h: Real) -> (Real, Real) {
+    if h <= 0.0 {
+        return (0.0, 0.0);
+    }
+    let rs = pair.effective_radius();
+    let a = (rs * h).sqrt();
+    (a, 0.5 * rs / a)
 }
 
 /// The Hertz coefficient nH = (4/3) E* sqrt(R*).

@@ -11,7 +11,7 @@
 
 use grainpress_contact::{
     ContactLaw, ContactPair, LawEntry, LawError, LawSpec, NormalForce, hertz_coefficient,
-    hertz_force,
+    hertz_contact_radius, hertz_force,
 };
 use grainpress_core::Real;
 use serde::{Deserialize, Serialize};
@@ -59,12 +59,7 @@ impl ContactLaw for Hertz {
     }
 
     fn contact_radius(&self, pair: &ContactPair, h: Real) -> (Real, Real) {
-        if h <= 0.0 {
-            return (0.0, 0.0);
-        }
-        let rs = pair.effective_radius();
-        let a = (rs * h).sqrt();
-        (a, 0.5 * rs / a)
+        hertz_contact_radius(pair, h)
     }
 }
 

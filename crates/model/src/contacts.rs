@@ -8,7 +8,7 @@ use grainpress_geom::{NeighbourSearch, Wall, WallShape};
 use crate::scene::Scene;
 
 /// What particle `i` of a contact touches.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
 pub enum Other {
     /// Particle `j` (always `j > i`).
     Particle(u32),

@@ -13,6 +13,7 @@ use grainpress_solver::{
 use serde::{Deserialize, Serialize};
 
 use crate::contacts::{ContactList, Other};
+use crate::nonlocal::NonlocalLayout;
 use crate::pairwise::{self, PairwiseLayout};
 use crate::scene::Scene;
 
@@ -81,6 +82,9 @@ pub struct System {
     search: NeighbourSearch,
     list: ContactList,
     layout: Option<PairwiseLayout>,
+    nonlocal: Option<NonlocalLayout>,
+    /// Gamma of each candidate contact (per-particle laws only), aligned with the list.
+    gammas: Vec<Real>,
     /// Work counters.
     pub counters: SystemCounters,
 }
@@ -92,6 +96,9 @@ pub struct State {
     pub centers: Vec<Vec3>,
     /// Walls (positions of moving walls).
     pub walls: Vec<grainpress_geom::Wall>,
+    /// Nonlocal term of each candidate contact, by contact (per-particle laws only).
+    #[serde(default)]
+    pub gammas: Vec<(u32, Other, Real)>,
 }
 
 /// Converged state of one contact.
@@ -115,7 +122,10 @@ pub struct ContactState {
 
 impl System {
     /// Builds the system; finds the initial contacts.
-    pub fn new(scene: Scene, law: Box<dyn ContactLaw>, config: SystemConfig) -> Self {
+    pub fn new(scene: Scene, mut law: Box<dyn ContactLaw>, config: SystemConfig) -> Self {
+        let mut materials = scene.materials.clone();
+        materials.dedup();
+        law.prepare(&materials);
         let mut s = Self {
             scene,
             law,
@@ -123,6 +133,8 @@ impl System {
             search: NeighbourSearch::new(),
             list: ContactList::default(),
             layout: None,
+            nonlocal: None,
+            gammas: Vec::new(),
             counters: SystemCounters::default(),
         };
         s.rebuild();
@@ -131,13 +143,34 @@ impl System {
 
     /// A copy of the evolving state.
     pub fn save_state(&self) -> State {
-        State { centers: self.scene.centers.clone(), walls: self.scene.walls.clone() }
+        let gammas = self
+            .list
+            .contacts
+            .iter()
+            .zip(&self.gammas)
+            .map(|(c, g)| (c.i, c.other, *g))
+            .collect();
+        State { centers: self.scene.centers.clone(), walls: self.scene.walls.clone(), gammas }
     }
 
     /// Restores a state saved by [`System::save_state`].
     pub fn restore_state(&mut self, state: &State) {
         self.scene.centers.clone_from(&state.centers);
         self.scene.walls.clone_from(&state.walls);
+        if self.list.is_stale(&self.scene) {
+            self.rebuild();
+        }
+        self.set_gammas(&state.gammas);
+    }
+
+    fn set_gammas(&mut self, by_contact: &[(u32, Other, Real)]) {
+        if self.nonlocal.is_none() {
+            return;
+        }
+        let map: std::collections::HashMap<(u32, Other), Real> =
+            by_contact.iter().map(|&(i, o, g)| ((i, o), g)).collect();
+        self.gammas =
+            self.list.contacts.iter().map(|c| map.get(&(c.i, c.other)).copied().unwrap_or(0.0)).collect();
     }
 
     /// The contact law.
@@ -157,14 +190,37 @@ impl System {
 
     fn rebuild(&mut self) {
         let t = Instant::now();
+        let old = self.save_gammas();
         let margin = self.config.neighbour_margin * self.scene.mean_radius();
         self.list = ContactList::build(&self.scene, &mut self.search, margin);
-        self.layout = match self.law.coupling() {
-            Coupling::Pairwise => Some(PairwiseLayout::new(self.scene.len(), &self.list)),
-            Coupling::PerParticle => None,
-        };
+        match (self.law.coupling(), self.law.nonlocal()) {
+            (Coupling::PerParticle, Some(nl)) => {
+                self.layout = None;
+                self.nonlocal = Some(NonlocalLayout::new(
+                    &self.scene,
+                    self.law.as_ref(),
+                    nl,
+                    &self.list,
+                    self.kappa(),
+                ));
+                self.set_gammas(&old);
+            }
+            _ => {
+                self.nonlocal = None;
+                self.layout = Some(PairwiseLayout::new(self.scene.len(), &self.list));
+            }
+        }
         self.counters.neighbour_builds += 1;
         self.counters.neighbour_s += t.elapsed().as_secs_f64();
+    }
+
+    fn save_gammas(&self) -> Vec<(u32, Other, Real)> {
+        self.list.contacts.iter().zip(&self.gammas).map(|(c, g)| (c.i, c.other, *g)).collect()
+    }
+
+    /// Stiffness that scales the gamma equations into forces: E* R.
+    fn kappa(&self) -> Real {
+        self.scene.force_scale() / self.scene.mean_radius()
     }
 
     /// Rebuilds the candidate contacts if bodies moved too far since they were found.
@@ -178,12 +234,21 @@ impl System {
     }
 
     fn positions(&self) -> Vec<Real> {
-        self.scene.centers.iter().flat_map(|x| [x.x, x.y, x.z]).collect()
+        let mut u: Vec<Real> = self.scene.centers.iter().flat_map(|x| [x.x, x.y, x.z]).collect();
+        if self.nonlocal.is_some() {
+            u.extend_from_slice(&self.gammas);
+        }
+        u
     }
 
     fn set_positions(&mut self, u: &[Real]) {
+        let n = self.scene.len();
         for (i, x) in self.scene.centers.iter_mut().enumerate() {
             *x = Vec3::new(u[3 * i], u[3 * i + 1], u[3 * i + 2]);
+        }
+        if self.nonlocal.is_some() {
+            self.gammas.clear();
+            self.gammas.extend_from_slice(&u[3 * n..]);
         }
     }
 
@@ -196,9 +261,22 @@ impl System {
         loop {
             let mut u = self.positions();
             let outcome = {
-                let mut p = PairwiseProblem::new(self);
+                let mut p = EquilibriumProblem::new(self);
                 newton.solve(&mut p, linear, &mut u)
             };
+            let clamped = {
+                let mut p = EquilibriumProblem::new(self);
+                let mut r = vec![0.0; u.len()];
+                p.evaluate(&u, &mut r, None);
+                p.last_clamped
+            };
+            if let Some((count, particle)) = clamped {
+                tracing::warn!(
+                    count,
+                    particle,
+                    "contacts nearly at one spot on a particle: the cross kernel was clamped at its smallest angle"
+                );
+            }
             self.counters.newton.accumulate(&outcome.times);
             iterations += outcome.iterations;
             self.set_positions(&u);
@@ -212,7 +290,7 @@ impl System {
     /// The equilibrium problem at the current contacts, as the solver sees it (for external
     /// solvers and tangent checks). Unknowns: the centres, flattened (x0, y0, z0, x1, ...).
     pub fn problem(&self) -> impl Problem + '_ {
-        PairwiseProblem::new(self)
+        EquilibriumProblem::new(self)
     }
 
     /// Current positions flattened as the problem's unknowns.
@@ -224,9 +302,9 @@ impl System {
     pub fn imbalance(&self) -> Vec<Vec3> {
         let u = self.positions();
         let mut r = vec![0.0; u.len()];
-        let mut p = PairwiseProblem::new(self);
+        let mut p = EquilibriumProblem::new(self);
         p.evaluate(&u, &mut r, None);
-        r.chunks(3).map(|c| -Vec3::new(c[0], c[1], c[2])).collect()
+        r[..3 * self.scene.len()].chunks(3).map(|c| -Vec3::new(c[0], c[1], c[2])).collect()
     }
 
     /// The closed contacts at the current positions.
@@ -234,7 +312,8 @@ impl System {
         let law = self.law.as_ref();
         let s = &self.scene;
         let mut out = Vec::new();
-        for c in &self.list.contacts {
+        for (ci, c) in self.list.contacts.iter().enumerate() {
+            let gamma = self.gammas.get(ci).copied().unwrap_or(0.0);
             let i = c.i as usize;
             let xi = s.centers[i];
             let (h, normal) = match c.other {
@@ -248,39 +327,44 @@ impl System {
                     (s.radii[i] - wall.signed_distance(&xi), wall.normal_at(&xi))
                 }
             };
-            if h <= 0.0 {
+            let force = law.normal_force(&c.pair, h + gamma).force;
+            if force <= 0.0 {
                 continue;
             }
-            let force = law.normal_force(&c.pair, h).force;
-            let radius = law.contact_radius(&c.pair, h).0;
-            out.push(ContactState { i: c.i, other: c.other, overlap: h, gamma: 0.0, force, radius, normal });
+            let radius = law.contact_radius(&c.pair, h + gamma).0;
+            out.push(ContactState { i: c.i, other: c.other, overlap: h, gamma, force, radius, normal });
         }
         out
     }
 }
 
-/// The equilibrium problem of a pairwise law, as the solver sees it.
-struct PairwiseProblem<'a> {
+/// The equilibrium problem, as the solver sees it.
+struct EquilibriumProblem<'a> {
     sys: &'a System,
     pattern: Arc<CscPattern>,
     force_floor: Real,
+    last_clamped: Option<(usize, u32)>,
 }
 
-impl<'a> PairwiseProblem<'a> {
+impl<'a> EquilibriumProblem<'a> {
     fn new(sys: &'a System) -> Self {
-        let layout = sys.layout.as_ref().expect("pairwise layout");
+        let pattern = match (&sys.layout, &sys.nonlocal) {
+            (_, Some(nl)) => nl.pattern.clone(),
+            (Some(l), None) => l.pattern.clone(),
+            (None, None) => unreachable!("a layout is built with the contacts"),
+        };
         let force_floor = sys.config.tolerance.absolute * sys.scene.force_scale();
-        Self { sys, pattern: layout.pattern.clone(), force_floor }
+        Self { sys, pattern, force_floor, last_clamped: None }
     }
 }
 
-impl Problem for PairwiseProblem<'_> {
+impl Problem for EquilibriumProblem<'_> {
     fn len(&self) -> usize {
-        3 * self.sys.scene.len()
+        self.pattern.n()
     }
 
     fn symmetric(&self) -> bool {
-        true
+        self.sys.nonlocal.is_none()
     }
 
     fn pattern(&self) -> Arc<CscPattern> {
@@ -289,12 +373,26 @@ impl Problem for PairwiseProblem<'_> {
 
     fn evaluate(&mut self, u: &[Real], r: &mut [Real], jac: Option<&mut [Real]>) -> Evaluation {
         let s = self.sys;
-        let layout = s.layout.as_ref().expect("pairwise layout");
-        let tot = pairwise::evaluate(&s.scene, s.law.as_ref(), &s.list, layout, u, r, jac);
-        let max_imbalance =
-            r.chunks(3).map(|c| (c[0] * c[0] + c[1] * c[1] + c[2] * c[2]).sqrt()).fold(0.0, Real::max);
-        let mean = if tot.closed > 0 { tot.force_sum / tot.closed as Real } else { 0.0 };
+        let n3 = 3 * s.scene.len();
+        let (energy, force_sum, closed, gamma_force) = match (&s.layout, &s.nonlocal) {
+            (_, Some(nl)) => {
+                let coupling = s.law.nonlocal().expect("per-particle law");
+                let t = nl.evaluate(&s.scene, s.law.as_ref(), coupling, &s.list, s.kappa(), u, r, jac);
+                self.last_clamped = t.clamped_particle.map(|p| (t.clamped, p));
+                (None, t.force_sum, t.closed, t.gamma_force_residual)
+            }
+            (Some(layout), None) => {
+                let t = pairwise::evaluate(&s.scene, s.law.as_ref(), &s.list, layout, u, r, jac);
+                (t.energy, t.force_sum, t.closed, 0.0)
+            }
+            (None, None) => unreachable!("a layout is built with the contacts"),
+        };
+        let max_imbalance = r[..n3]
+            .chunks(3)
+            .map(|c| (c[0] * c[0] + c[1] * c[1] + c[2] * c[2]).sqrt())
+            .fold(0.0, Real::max);
+        let mean = if closed > 0 { force_sum / closed as Real } else { 0.0 };
         let tol = (s.config.tolerance.relative * mean).max(self.force_floor);
-        Evaluation { energy: tot.energy, error: max_imbalance / tol }
+        Evaluation { energy, error: max_imbalance.max(gamma_force) / tol }
     }
 }

@@ -1,0 +1,449 @@
+//! Residual and Jacobian of the coupled equations (2a)-(2b) for laws that couple all
+//! contacts of a particle ([`Coupling::PerParticle`](grainpress_contact::Coupling)).
+//!
+//! Unknowns: the centres (3 per sphere) followed by one gamma per candidate contact. The
+//! force rows are those of the pairwise system with the overlap raised by gamma,
+//! h_c = h_geom,c + gamma_c. Row c of the gamma block is, scaled by a stiffness kappa so that
+//! every residual is a force,
+//!
+//! ```text
+//! kappa [ gamma_c - sum_{p in particles of c} f_p ( sum_{k in C(p), k != c} T_ck + Self_c ) ]
+//! T_ck = P_k (W_p(mu_ck) - sigma S_p(a_c/R_p) mu_ck),   Self_c = (1 - sigma) P_c S_p(a_c/R_p)
+//! ```
+//!
+//! with f_p = scale/(E_p R_p), mu_ck the cosine of the angle at the centre of p between the
+//! directions to contacts c and k, and sigma = 1 for the paper's form, 0 for the self-term
+//! form. The Jacobian is assembled exactly (directions, contact radius, the law's tangent).
+//!
+//! Assembly is a fixed sequence of (row, column, value) triplets that depends only on the
+//! candidate list, never on the state: the pattern is recorded once per list, and each
+//! later evaluation scatters its values through the recorded slots.
+
+use std::sync::Arc;
+
+use grainpress_contact::{ContactLaw, NonlocalCoupling, NonlocalForm, Particle};
+use grainpress_core::{Mat3, Real, Vec3};
+use grainpress_solver::CscPattern;
+
+use crate::contacts::{ContactList, Other};
+use crate::pairwise::pair_tangent;
+use crate::scene::Scene;
+
+/// One side of a contact seen from a particle.
+#[derive(Clone, Copy, Debug)]
+struct Side {
+    contact: usize,
+}
+
+/// The pattern and assembly plan of a nonlocal system.
+#[derive(Debug, Clone)]
+pub struct NonlocalLayout {
+    /// The pattern (full, unsymmetric).
+    pub pattern: Arc<CscPattern>,
+    /// Slot of every emitted triplet, in emission order.
+    slots: Vec<usize>,
+    /// Contacts of each particle.
+    sides: Vec<Vec<Side>>,
+    /// Number of sphere unknowns (3 N); gamma of contact c is unknown `offset + c`.
+    pub offset: usize,
+}
+
+/// Per-contact quantities of one evaluation.
+#[derive(Clone, Copy, Debug, Default)]
+struct Geo {
+    /// Geometric overlap.
+    h_geom: Real,
+    /// Force direction on particle i (unit).
+    n: Vec3,
+    /// Centre distance (pairs) or 0 (walls).
+    dist: Real,
+    /// For walls: Hessian of the signed distance.
+    hess: Mat3,
+    /// Force, stiffness, contact radius and its derivative at h = h_geom + gamma.
+    p: Real,
+    k: Real,
+    a: Real,
+    da: Real,
+}
+
+/// Where triplets go.
+enum Sink<'a> {
+    Record(&'a mut Vec<(usize, usize)>),
+    Scatter { slots: &'a [usize], jac: &'a mut [Real], next: usize },
+    None,
+}
+
+impl Sink<'_> {
+    #[inline]
+    fn push(&mut self, row: usize, col: usize, v: Real) {
+        match self {
+            Sink::Record(e) => e.push((row, col)),
+            Sink::Scatter { slots, jac, next } => {
+                jac[slots[*next]] += v;
+                *next += 1;
+            }
+            Sink::None => {}
+        }
+    }
+
+    fn block(&mut self, row: usize, col: usize, m: &Mat3) {
+        for a in 0..3 {
+            for b in 0..3 {
+                self.push(row + a, col + b, m[(a, b)]);
+            }
+        }
+    }
+
+    fn vec_col(&mut self, row: usize, col: usize, v: &Vec3) {
+        for a in 0..3 {
+            self.push(row + a, col, v[a]);
+        }
+    }
+
+    fn vec_row(&mut self, row: usize, col: usize, v: &Vec3) {
+        for b in 0..3 {
+            self.push(row, col + b, v[b]);
+        }
+    }
+}
+
+/// Totals of one evaluation.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct NonlocalTotals {
+    /// Sum of forces of closed contacts.
+    pub force_sum: Real,
+    /// Number of closed contacts.
+    pub closed: usize,
+    /// Largest stiffness-weighted gamma residual, newtons.
+    pub gamma_force_residual: Real,
+    /// Largest absolute gamma residual, metres.
+    pub gamma_residual: Real,
+    /// Number of angle evaluations that were clamped (contacts nearly at one spot).
+    pub clamped: usize,
+    /// A particle with a clamped angle, for the warning.
+    pub clamped_particle: Option<u32>,
+}
+
+fn particle(scene: &Scene, i: usize) -> Particle {
+    Particle { radius: scene.radii[i], material: scene.materials[i] }
+}
+
+impl NonlocalLayout {
+    /// Records the pattern of the candidate list.
+    pub fn new(
+        scene: &Scene,
+        law: &dyn ContactLaw,
+        nl: &dyn NonlocalCoupling,
+        list: &ContactList,
+        kappa: Real,
+    ) -> Self {
+        let n = scene.len();
+        let mut sides = vec![Vec::new(); n];
+        for (ci, c) in list.contacts.iter().enumerate() {
+            sides[c.i as usize].push(Side { contact: ci });
+            if let Other::Particle(j) = c.other {
+                sides[j as usize].push(Side { contact: ci });
+            }
+        }
+        let offset = 3 * n;
+        let dim = offset + list.len();
+        let mut layout = Self { pattern: CscPattern::from_entries(0, vec![]), slots: vec![], sides, offset };
+        let mut entries: Vec<(usize, usize)> = (0..dim).map(|i| (i, i)).collect();
+        let u: Vec<Real> = scene
+            .centers
+            .iter()
+            .flat_map(|x| [x.x, x.y, x.z])
+            .chain(std::iter::repeat_n(0.0, list.len()))
+            .collect();
+        let mut r = vec![0.0; dim];
+        layout.assemble(scene, law, nl, list, kappa, &u, &mut r, &mut Sink::Record(&mut entries));
+        let diag_count = dim;
+        let recorded = entries[diag_count..].to_vec();
+        let pattern = CscPattern::from_entries(dim, entries);
+        layout.slots = recorded.iter().map(|&(r, c)| pattern.find(r, c).expect("recorded entry")).collect();
+        layout.pattern = pattern;
+        layout
+    }
+
+    /// Number of unknowns.
+    pub fn len(&self) -> usize {
+        self.pattern.n()
+    }
+
+    /// True when there are no unknowns.
+    pub fn is_empty(&self) -> bool {
+        self.pattern.n() == 0
+    }
+
+    /// Evaluates the residual and, if asked, the Jacobian values.
+    #[allow(clippy::too_many_arguments)]
+    pub fn evaluate(
+        &self,
+        scene: &Scene,
+        law: &dyn ContactLaw,
+        nl: &dyn NonlocalCoupling,
+        list: &ContactList,
+        kappa: Real,
+        u: &[Real],
+        r: &mut [Real],
+        jac: Option<&mut [Real]>,
+    ) -> NonlocalTotals {
+        match jac {
+            Some(j) => {
+                j.iter_mut().for_each(|v| *v = 0.0);
+                let mut sink = Sink::Scatter { slots: &self.slots, jac: j, next: 0 };
+                let t = self.assemble(scene, law, nl, list, kappa, u, r, &mut sink);
+                if let Sink::Scatter { next, .. } = sink {
+                    debug_assert_eq!(next, self.slots.len());
+                }
+                t
+            }
+            None => self.assemble(scene, law, nl, list, kappa, u, r, &mut Sink::None),
+        }
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn assemble(
+        &self,
+        scene: &Scene,
+        law: &dyn ContactLaw,
+        nl: &dyn NonlocalCoupling,
+        list: &ContactList,
+        kappa: Real,
+        u: &[Real],
+        r: &mut [Real],
+        sink: &mut Sink<'_>,
+    ) -> NonlocalTotals {
+        let off = self.offset;
+        let x = |i: usize| Vec3::new(u[3 * i], u[3 * i + 1], u[3 * i + 2]);
+        let gamma = |c: usize| u[off + c];
+        let mut tot = NonlocalTotals::default();
+        r.iter_mut().for_each(|v| *v = 0.0);
+        // Pass 1: geometry and forces of every candidate.
+        let geo: Vec<Geo> = list
+            .contacts
+            .iter()
+            .enumerate()
+            .map(|(ci, c)| {
+                let i = c.i as usize;
+                let xi = x(i);
+                let mut g = match c.other {
+                    Other::Particle(j) => {
+                        let d = xi - x(j as usize);
+                        let dist = d.norm();
+                        Geo {
+                            h_geom: scene.radii[i] + scene.radii[j as usize] - dist,
+                            n: if dist > 0.0 { d / dist } else { Vec3::z() },
+                            dist: dist.max(Real::MIN_POSITIVE),
+                            ..Default::default()
+                        }
+                    }
+                    Other::Wall(w) => {
+                        let wall = &scene.walls[w as usize];
+                        Geo {
+                            h_geom: scene.radii[i] - wall.signed_distance(&xi),
+                            n: wall.normal_at(&xi),
+                            hess: wall.distance_hessian(&xi),
+                            ..Default::default()
+                        }
+                    }
+                };
+                let h = g.h_geom + gamma(ci);
+                let f = law.normal_force(&c.pair, h);
+                let (a, da) = law.contact_radius(&c.pair, h);
+                g.p = f.force;
+                g.k = f.stiffness;
+                g.a = a;
+                g.da = da;
+                g
+            })
+            .collect();
+        // Pass 2: force rows (2a).
+        for (ci, c) in list.contacts.iter().enumerate() {
+            let g = &geo[ci];
+            let i = c.i as usize;
+            if g.p > 0.0 {
+                tot.force_sum += g.p;
+                tot.closed += 1;
+            }
+            let col_g = off + ci;
+            match c.other {
+                Other::Particle(j) => {
+                    let j = j as usize;
+                    for a in 0..3 {
+                        r[3 * i + a] -= g.p * g.n[a];
+                        r[3 * j + a] += g.p * g.n[a];
+                    }
+                    let k = pair_tangent(&g.n, g.dist, g.p, g.k);
+                    sink.block(3 * i, 3 * i, &k);
+                    sink.block(3 * j, 3 * j, &k);
+                    sink.block(3 * i, 3 * j, &(-k));
+                    sink.block(3 * j, 3 * i, &(-k));
+                    sink.vec_col(3 * i, col_g, &(-g.n * g.k));
+                    sink.vec_col(3 * j, col_g, &(g.n * g.k));
+                }
+                Other::Wall(_) => {
+                    for a in 0..3 {
+                        r[3 * i + a] -= g.p * g.n[a];
+                    }
+                    let k = g.n * g.n.transpose() * g.k - g.hess * g.p;
+                    sink.block(3 * i, 3 * i, &k);
+                    sink.vec_col(3 * i, col_g, &(-g.n * g.k));
+                }
+            }
+        }
+        // Pass 3: gamma rows (2b).
+        let sigma = match nl.form() {
+            NonlocalForm::SelfTerm => 0.0,
+            NonlocalForm::Paper => 1.0,
+        };
+        let scale = nl.scale();
+        for (ci, c) in list.contacts.iter().enumerate() {
+            let gc = &geo[ci];
+            let row = off + ci;
+            let mut value = gamma(ci);
+            sink.push(row, row, kappa);
+            let mut sides = [None, None];
+            sides[0] = Some(c.i as usize);
+            if let Other::Particle(j) = c.other {
+                sides[1] = Some(j as usize);
+            }
+            for p in sides.into_iter().flatten() {
+                let pp = particle(scene, p);
+                let f = scale / (pp.material.young_modulus * pp.radius);
+                // Direction from p's centre to contact c, and its derivative data.
+                let (e_c, q_c) = direction(list, &geo, ci, p);
+                let alpha = gc.a / pp.radius;
+                let s = nl.self_term(&pp, alpha);
+                // d alpha / d h_c
+                let dalpha = gc.da / pp.radius;
+                let mut d_gamma_c = 0.0; // d(bracket)/d gamma_c, also d/dh_geom,c
+                // Self part (self-term form).
+                if sigma == 0.0 {
+                    value -= f * gc.p * s.value;
+                    d_gamma_c += gc.k * s.value + gc.p * s.derivative * dalpha;
+                }
+                for side in &self.sides[p] {
+                    let k = side.contact;
+                    if k == ci {
+                        continue;
+                    }
+                    let gk = &geo[k];
+                    let (e_k, q_k) = direction(list, &geo, k, p);
+                    let mu = e_c.dot(&e_k);
+                    let closed = gk.p > 0.0 || gk.k > 0.0;
+                    let (w, wd) = if closed {
+                        let w = nl.cross(&pp, mu);
+                        if w.clamped {
+                            tot.clamped += 1;
+                            tot.clamped_particle.get_or_insert(p as u32);
+                        }
+                        (w.value, w.derivative)
+                    } else {
+                        (0.0, 0.0)
+                    };
+                    let coef = w - sigma * s.value * mu;
+                    value -= f * gk.p * coef;
+                    // d/d gamma_k and d/dh_geom,k
+                    let d_pk = coef * gk.k;
+                    sink.push(row, off + k, -kappa * f * d_pk);
+                    // d/d mu
+                    let d_mu = gk.p * (wd - sigma * s.value);
+                    // d/d alpha_c (paper form)
+                    d_gamma_c += -sigma * gk.p * mu * s.derivative * dalpha;
+                    // Gradients with respect to centres: p, q_c (other body of c), q_k.
+                    let mut g_p = Vec3::zeros();
+                    let mut g_qc = Vec3::zeros();
+                    let mut g_qk = Vec3::zeros();
+                    // h_geom,k through P_k.
+                    dh_geom(list, &geo, k, p, d_pk, &mut g_p, &mut g_qk);
+                    // mu through e_c and e_k.
+                    de_dot(&geo, ci, q_c, &e_k, d_mu, &mut g_p, &mut g_qc);
+                    de_dot(&geo, k, q_k, &e_c, d_mu, &mut g_p, &mut g_qk);
+                    sink.vec_row(row, 3 * p, &(-g_p * (kappa * f)));
+                    // Other bodies: walls have no unknowns; emit anyway on p to keep the
+                    // sequence fixed (zero values).
+                    sink.vec_row(row, 3 * q_c.unwrap_or(p), &(-g_qc * (kappa * f)));
+                    sink.vec_row(row, 3 * q_k.unwrap_or(p), &(-g_qk * (kappa * f)));
+                }
+                // Everything that depends on h_c: gamma_c and the centres of c.
+                sink.push(row, row, -kappa * f * d_gamma_c);
+                let mut g_i = Vec3::zeros();
+                let mut g_j = Vec3::zeros();
+                dh_geom_first(list, &geo, ci, d_gamma_c, &mut g_i, &mut g_j);
+                sink.vec_row(row, 3 * c.i as usize, &(-g_i * (kappa * f)));
+                let j_or_i = match c.other {
+                    Other::Particle(j) => j as usize,
+                    Other::Wall(_) => c.i as usize,
+                };
+                sink.vec_row(row, 3 * j_or_i, &(-g_j * (kappa * f)));
+            }
+            r[row] = kappa * value;
+            tot.gamma_residual = tot.gamma_residual.max(value.abs());
+            tot.gamma_force_residual = tot.gamma_force_residual.max(value.abs() * gc.k);
+        }
+        tot
+    }
+}
+
+/// Unit direction from the centre of particle `p` to contact `k`, and the other particle of
+/// the contact (None for a wall).
+fn direction(list: &ContactList, geo: &[Geo], k: usize, p: usize) -> (Vec3, Option<usize>) {
+    let c = &list.contacts[k];
+    match c.other {
+        // n points from j to i; from i the contact is at -n, from j at +n.
+        Other::Particle(j) if c.i as usize == p => (-geo[k].n, Some(j as usize)),
+        Other::Particle(_) => (geo[k].n, Some(c.i as usize)),
+        Other::Wall(_) => (-geo[k].n, None),
+    }
+}
+
+/// Adds `d * d h_geom,k / dx` to the gradients of `p` (a particle of k) and of k's other
+/// particle.
+fn dh_geom(list: &ContactList, geo: &[Geo], k: usize, p: usize, d: Real, g_p: &mut Vec3, g_q: &mut Vec3) {
+    let c = &list.contacts[k];
+    let n = geo[k].n;
+    match c.other {
+        Other::Particle(_) => {
+            // dh/dx_i = -n, dh/dx_j = +n.
+            if c.i as usize == p {
+                *g_p -= n * d;
+                *g_q += n * d;
+            } else {
+                *g_p += n * d;
+                *g_q -= n * d;
+            }
+        }
+        Other::Wall(_) => *g_p -= n * d,
+    }
+}
+
+/// Adds `d * d h_geom,c / dx` to the gradients of c's particle i and c's particle j.
+fn dh_geom_first(list: &ContactList, geo: &[Geo], c: usize, d: Real, g_i: &mut Vec3, g_j: &mut Vec3) {
+    let n = geo[c].n;
+    *g_i -= n * d;
+    if let Other::Particle(_) = list.contacts[c].other {
+        *g_j += n * d;
+    }
+}
+
+/// Adds `d * (d e_pk/dx)^T v` for the direction e_pk from particle p to contact k, to the
+/// gradients of p and of k's other particle q (if any).
+fn de_dot(geo: &[Geo], k: usize, q: Option<usize>, v: &Vec3, d: Real, g_p: &mut Vec3, g_q: &mut Vec3) {
+    let g = &geo[k];
+    match q {
+        Some(_) => {
+            // e = (x_q - x_p)/r (up to the sign convention of n, which the projector ignores
+            // only if the sign of e is used consistently): D = (I - e e^T)/r is the same for
+            // e and -e, and de/dx_q = D for e = (x_q - x_p)/r.
+            let dm = (Mat3::identity() - g.n * g.n.transpose()) / g.dist;
+            let t = dm * v * d;
+            *g_q += t;
+            *g_p -= t;
+        }
+        None => {
+            // e = -nu(x_p): de/dx_p = -H.
+            *g_p -= g.hess * v * d;
+        }
+    }
+}

@@ -1,0 +1,200 @@
+//! The coupled nonlocal equations (physics.md 2, 4.4, 5.2): closed forms, tangents against
+//! finite differences, equivalence of the two forms, and the Hertz limit.
+
+use grainpress_contact::{
+    ContactLaw, ContactPair, Counterpart, NonlocalCoupling, NonlocalForm, Particle, hertz_coefficient,
+};
+use grainpress_core::{Material, Real, Vec3};
+use grainpress_geom::Wall;
+use grainpress_law_hertz::Hertz;
+use grainpress_law_nonlocal::Nonlocal;
+use grainpress_model::{Other, Scene, System, SystemConfig};
+use grainpress_solver::{FaerCholesky, FaerLu, Newton, Problem};
+
+const R: Real = 1.25e-4;
+
+fn mat(nu: Real) -> Material {
+    Material { young_modulus: 7e9, poisson_ratio: nu }
+}
+
+fn wall_force(sys: &System, name: &str) -> Real {
+    let w = sys.scene.wall_index(name).unwrap() as u32;
+    sys.contact_states().iter().filter(|c| c.other == Other::Wall(w)).map(|c| c.force).sum()
+}
+
+/// The scalar closed form of 5.2: P = nH (d + P (k(pi) + s(a/R)) / (E R))^(3/2), a = sqrt(R h).
+fn plates_closed_form(law: &Nonlocal, nu: Real, d: Real) -> Real {
+    let m = mat(nu);
+    let p = Particle { radius: R, material: m };
+    let nh = hertz_coefficient(&ContactPair { a: p, b: Counterpart::Plane });
+    let k_pi = law.cross(&p, -1.0).value;
+    // Fixed point on h: h = d + P(h) (k + s(sqrt(R h)/R)) / (E R); a contraction for
+    // these loads (the nonlocal correction is a few per cent of d).
+    let mut h = d;
+    for _ in 0..500 {
+        let pf = nh * h.powf(1.5);
+        let s = law.self_term(&p, (R * h).sqrt() / R).value;
+        let next = d + pf * (k_pi + s) / (m.young_modulus * R);
+        let done = (next - h).abs() <= 1e-15 * h;
+        h = next;
+        if done {
+            break;
+        }
+    }
+    nh * h.powf(1.5)
+}
+
+fn plates(d: Real, nu: Real, law: Box<dyn ContactLaw>) -> System {
+    let walls = vec![
+        Wall::plane("bottom", Vec3::new(0.0, 0.0, d), Vec3::z()),
+        Wall::plane("top", Vec3::new(0.0, 0.0, 2.0 * R - d), -Vec3::z()),
+    ];
+    let scene = Scene { centers: vec![Vec3::new(0.0, 0.0, R)], radii: vec![R], materials: vec![mat(nu)], walls };
+    System::new(scene, law, SystemConfig::default())
+}
+
+#[test]
+fn sphere_between_plates_matches_the_closed_form() {
+    for nu in [0.35, 0.45] {
+        for d_over_r in [0.001, 0.01, 0.05, 0.1] {
+            let d = d_over_r * R;
+            let mut sys = plates(d, nu, Box::new(Nonlocal::new(NonlocalForm::SelfTerm, 1.0)));
+            let rep = sys.solve(&Newton::default(), &mut FaerLu::default());
+            assert!(rep.outcome.converged(), "{:?}", rep.outcome);
+            let p = wall_force(&sys, "top");
+            let law = Nonlocal::new(NonlocalForm::SelfTerm, 1.0);
+            let expect = plates_closed_form(&law, nu, d);
+            assert!((p - expect).abs() <= 1e-8 * expect, "nu {nu} d/R {d_over_r}: {p} vs {expect}");
+        }
+    }
+}
+
+#[test]
+fn nonlocal_plates_are_four_percent_stiffer_than_hertz_at_one_percent() {
+    let d = 0.01 * R;
+    let mut nl = plates(d, 0.35, Box::new(Nonlocal::new(NonlocalForm::SelfTerm, 1.0)));
+    let mut hz = plates(d, 0.35, Box::new(Hertz));
+    assert!(nl.solve(&Newton::default(), &mut FaerLu::default()).outcome.converged());
+    assert!(hz.solve(&Newton::default(), &mut FaerCholesky::default()).outcome.converged());
+    let excess = wall_force(&nl, "top") / wall_force(&hz, "top") - 1.0;
+    assert!((excess - 0.040).abs() <= 0.005, "excess {excess}");
+}
+
+/// A small confined cluster: four spheres on a plane inside a cylinder under a lid.
+fn cluster(law: Box<dyn ContactLaw>, lid: Real) -> System {
+    let centers = vec![
+        Vec3::new(0.0, 0.0, 0.98 * R),
+        Vec3::new(1.9 * R, 0.1 * R, 0.995 * R),
+        Vec3::new(0.9 * R, 1.6 * R, 1.01 * R),
+        Vec3::new(1.0 * R, 0.5 * R, 2.55 * R),
+    ];
+    let walls = vec![
+        Wall::plane("bottom", Vec3::zeros(), Vec3::z()),
+        Wall::cylinder_inside("die", 2.85 * R),
+        Wall::plane("lid", Vec3::new(0.0, 0.0, lid), -Vec3::z()),
+    ];
+    let materials = vec![mat(0.35), mat(0.45), mat(0.35), mat(0.4)];
+    let scene = Scene { centers, radii: vec![R, 1.1 * R, 0.9 * R, R], materials, walls };
+    System::new(scene, law, SystemConfig { neighbour_margin: 0.5, ..Default::default() })
+}
+
+fn check_tangent(sys: &System) {
+    let mut p = sys.problem();
+    let n = p.len();
+    let pat = p.pattern();
+    // Perturb gammas away from zero so every term is active.
+    let mut u0 = sys.unknowns();
+    for (k, v) in u0[3 * sys.scene.len()..].iter_mut().enumerate() {
+        *v = 1e-3 * R * (1.0 + (k as Real).sin());
+    }
+    let mut r = vec![0.0; n];
+    let mut jac = vec![0.0; pat.nnz()];
+    p.evaluate(&u0, &mut r, Some(&mut jac));
+    let (mut rp, mut rm) = (vec![0.0; n], vec![0.0; n]);
+    let scale = jac.iter().fold(0.0, |m: Real, v| m.max(v.abs()));
+    for col in 0..n {
+        let eps = 1e-7 * R;
+        let mut u = u0.clone();
+        u[col] += eps;
+        p.evaluate(&u, &mut rp, None);
+        u[col] -= 2.0 * eps;
+        p.evaluate(&u, &mut rm, None);
+        for row in 0..n {
+            let fd = (rp[row] - rm[row]) / (2.0 * eps);
+            let an = pat.find(row, col).map_or(0.0, |k| jac[k]);
+            assert!((fd - an).abs() <= 1e-6 * scale, "({row},{col}): fd {fd} vs analytic {an}");
+        }
+    }
+}
+
+#[test]
+fn tangents_match_central_differences_in_both_forms() {
+    for form in [NonlocalForm::SelfTerm, NonlocalForm::Paper] {
+        let sys = cluster(Box::new(Nonlocal::new(form, 1.0)), 3.5 * R);
+        assert!(sys.contacts().len() >= 8, "{}", sys.contacts().len());
+        check_tangent(&sys);
+    }
+}
+
+/// A 2x2x2 simple-cubic cell of mixed materials, jittered, squeezed by six planes.
+fn boxed(law: Box<dyn ContactLaw>) -> System {
+    let delta = 0.02 * R;
+    let side = 4.0 * R;
+    let walls = vec![
+        Wall::plane("x0", Vec3::new(delta, 0.0, 0.0), Vec3::x()),
+        Wall::plane("x1", Vec3::new(side - delta, 0.0, 0.0), -Vec3::x()),
+        Wall::plane("y0", Vec3::new(0.0, delta, 0.0), Vec3::y()),
+        Wall::plane("y1", Vec3::new(0.0, side - delta, 0.0), -Vec3::y()),
+        Wall::plane("bottom", Vec3::new(0.0, 0.0, delta), Vec3::z()),
+        Wall::plane("lid", Vec3::new(0.0, 0.0, side - 1.5 * delta), -Vec3::z()),
+    ];
+    let mut centers = vec![];
+    let mut materials = vec![];
+    for i in 0..2 {
+        for j in 0..2 {
+            for k in 0..2 {
+                let jitter = 2e-3 * R * ((i * 5 + j * 3 + k) as Real).cos();
+                centers.push(Vec3::new(
+                    R * (2 * i + 1) as Real + jitter,
+                    R * (2 * j + 1) as Real - jitter,
+                    R * (2 * k + 1) as Real,
+                ));
+                materials.push(mat(if (i + j + k) % 2 == 0 { 0.35 } else { 0.45 }));
+            }
+        }
+    }
+    let scene = Scene { centers, radii: vec![R; 8], materials, walls };
+    System::new(scene, law, SystemConfig { neighbour_margin: 0.5, ..Default::default() })
+}
+
+#[test]
+fn both_forms_reach_the_same_equilibrium() {
+    let solve = |form| {
+        let mut s = boxed(Box::new(Nonlocal::new(form, 1.0)));
+        let rep = s.solve(&Newton::default(), &mut FaerLu::default());
+        assert!(rep.outcome.converged(), "{form:?}: {:?}", rep.outcome);
+        s
+    };
+    let a = solve(NonlocalForm::SelfTerm);
+    let b = solve(NonlocalForm::Paper);
+    let (fa, fb) = (wall_force(&a, "lid"), wall_force(&b, "lid"));
+    assert!(fa > 0.0);
+    assert!((fa - fb).abs() <= 1e-7 * fa, "{fa} vs {fb}");
+    for (x, y) in a.scene.centers.iter().zip(&b.scene.centers) {
+        assert!((x - y).norm() <= 1e-9 * R);
+    }
+}
+
+#[test]
+fn zero_scale_reproduces_hertz() {
+    let mut a = boxed(Box::new(Nonlocal::new(NonlocalForm::SelfTerm, 0.0)));
+    let mut b = boxed(Box::new(Hertz));
+    assert!(a.solve(&Newton::default(), &mut FaerLu::default()).outcome.converged());
+    assert!(b.solve(&Newton::default(), &mut FaerCholesky::default()).outcome.converged());
+    let (fa, fb) = (wall_force(&a, "lid"), wall_force(&b, "lid"));
+    assert!(fb > 0.0);
+    assert!((fa - fb).abs() <= 1e-10 * fb, "{fa} vs {fb}");
+    for (x, y) in a.scene.centers.iter().zip(&b.scene.centers) {
+        assert!((x - y).norm() <= 1e-10 * R);
+    }
+}
