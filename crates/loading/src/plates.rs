@@ -1,5 +1,6 @@
-//! Single-sphere protocols: a sphere between two rigid plates (physics.md 5.2), and a
-//! sphere squeezed equally by six rigid planes, a cube closing on it (5.3).
+//! Single-sphere protocols: a sphere between two rigid plates (physics.md 5.2), a sphere
+//! squeezed equally by six rigid planes, a cube closing on it (5.3), and two spheres stacked
+//! between two plates (the closed form of two Hertz spheres in series with two plates).
 //!
 //! Units are dimensionless: R = 1, E = 1, so forces come out as P/(E R^2) and lengths as
 //! multiples of R. Each plate moves towards the centre by d in `steps` equal increments up
@@ -20,6 +21,9 @@ pub enum Enclosure {
     TwoPlates,
     /// Six planes, a cube.
     Box,
+    /// Two equal spheres stacked on the z axis between two plates (three contacts in
+    /// series: plate-sphere, sphere-sphere, sphere-plate).
+    StackedPair,
 }
 
 /// One recorded increment.
@@ -45,7 +49,7 @@ pub struct PlateRun {
 }
 
 fn walls(enclosure: Enclosure, d: Real) -> Vec<Wall> {
-    let s = 1.0 - d;
+    let s = if enclosure == Enclosure::StackedPair { 2.0 - d } else { 1.0 - d };
     let mut w = vec![
         Wall::plane("bottom", Vec3::new(0.0, 0.0, -s), Vec3::z()),
         Wall::plane("top", Vec3::new(0.0, 0.0, s), -Vec3::z()),
@@ -75,12 +79,12 @@ pub fn run(
     linear: &mut dyn LinearSolver,
 ) -> PlateRun {
     let material = Material { young_modulus: 1.0, poisson_ratio };
-    let scene = Scene {
-        centers: vec![Vec3::zeros()],
-        radii: vec![1.0],
-        materials: vec![material],
-        walls: walls(enclosure, 0.0),
+    let centers = match enclosure {
+        Enclosure::StackedPair => vec![Vec3::new(0.0, 0.0, -1.0), Vec3::new(0.0, 0.0, 1.0)],
+        Enclosure::TwoPlates | Enclosure::Box => vec![Vec3::zeros()],
     };
+    let n = centers.len();
+    let scene = Scene { centers, radii: vec![1.0; n], materials: vec![material; n], walls: walls(enclosure, 0.0) };
     let mut sys = System::new(scene, law, config);
     let mut out = PlateRun { records: Vec::with_capacity(steps), stopped: None };
     let mut d_done = 0.0;
@@ -116,7 +120,7 @@ pub fn run(
             .contact_states()
             .iter()
             .filter(|c| c.other == Other::Wall(top))
-            .fold((0.0, 0.0), |(f, a), c| (f + c.force, a + c.radius));
+            .fold((0.0_f64, 0.0_f64), |(f, a), c| (f + c.force, a.max(c.radius)));
         out.records.push(PlateRecord {
             d_over_r: d_target,
             force_over_er2: force,
