@@ -36,12 +36,21 @@ pub struct Wall {
 impl Wall {
     /// A plane wall; `normal` is normalised here.
     pub fn plane(name: impl Into<String>, point: Vec3, normal: Vec3) -> Self {
-        Self { name: name.into(), shape: WallShape::Plane { point, normal: normal.normalize() } }
+        Self {
+            name: name.into(),
+            shape: WallShape::Plane {
+                point,
+                normal: normal.normalize(),
+            },
+        }
     }
 
     /// The inside of a cylinder of `radius` around the z axis.
     pub fn cylinder_inside(name: impl Into<String>, radius: Real) -> Self {
-        Self { name: name.into(), shape: WallShape::CylinderInside { radius } }
+        Self {
+            name: name.into(),
+            shape: WallShape::CylinderInside { radius },
+        }
     }
 
     /// Signed distance from `p` to the wall, positive inside the domain.
@@ -60,7 +69,11 @@ impl Wall {
             WallShape::Plane { normal, .. } => normal,
             WallShape::CylinderInside { .. } => {
                 let rho = p.x.hypot(p.y);
-                if rho > 0.0 { Vec3::new(-p.x / rho, -p.y / rho, 0.0) } else { -Vec3::x() }
+                if rho > 0.0 {
+                    Vec3::new(-p.x / rho, -p.y / rho, 0.0)
+                } else {
+                    -Vec3::x()
+                }
             }
         }
     }

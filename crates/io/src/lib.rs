@@ -6,6 +6,8 @@
 
 #![warn(missing_docs)]
 
+pub mod packing_csv;
+
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
@@ -36,7 +38,10 @@ pub enum IoError {
 impl IoError {
     /// Wraps an OS error for `path`.
     pub fn os(path: &Path, source: std::io::Error) -> Self {
-        Self::Os { path: path.to_path_buf(), source }
+        Self::Os {
+            path: path.to_path_buf(),
+            source,
+        }
     }
 }
 
@@ -54,7 +59,9 @@ where
     let tmp = tempfile::NamedTempFile::new_in(&dir).map_err(|e| IoError::os(&dir, e))?;
     let mut w = BufWriter::new(tmp);
     fill(&mut w).map_err(|e| IoError::os(path, e))?;
-    let tmp = w.into_inner().map_err(|e| IoError::os(path, e.into_error()))?;
+    let tmp = w
+        .into_inner()
+        .map_err(|e| IoError::os(path, e.into_error()))?;
     tmp.as_file().sync_all().map_err(|e| IoError::os(path, e))?;
     tmp.persist(path).map_err(|e| IoError::os(path, e.error))?;
     Ok(())
@@ -82,7 +89,11 @@ mod tests {
         });
         assert!(err.is_err());
         assert!(!path.exists());
-        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0, "temporary file left");
+        assert_eq!(
+            std::fs::read_dir(dir.path()).unwrap().count(),
+            0,
+            "temporary file left"
+        );
         write_atomic(&path, |w| writeln!(w, "a,b")).unwrap();
         assert_eq!(std::fs::read_to_string(&path).unwrap(), "a,b\n");
     }
