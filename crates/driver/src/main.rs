@@ -1,1 +1,171 @@
-fn main() {}
+//! The `grainpress` command line.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::{Context, Result};
+use clap::{Parser, Subcommand};
+use grainpress_driver::config::{self, PackConfig, RunConfig};
+use grainpress_driver::{pack, plates, run};
+use tracing_subscriber::prelude::*;
+use tracing_subscriber::{EnvFilter, fmt};
+
+/// Die compaction of granular beds of elastic spheres, with Hertz and nonlocal contact laws.
+#[derive(Parser, Debug)]
+#[command(name = "grainpress", version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+    /// More log output on stderr (-v info, -vv debug); RUST_LOG overrides.
+    #[arg(short, long, action = clap::ArgAction::Count, global = true)]
+    verbose: u8,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Run a die compaction; without a config, the embedded default scene.
+    Run {
+        /// Run configuration (TOML).
+        config: Option<PathBuf>,
+        /// Output folder (default: out/<config name>).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// No progress bar.
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// Generate a bed by ballistic deposition from the [packing] section of a config.
+    Pack {
+        /// Configuration with a [packing] section.
+        config: PathBuf,
+        /// Output folder (default: out/<config name>).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// Contact laws.
+    Laws {
+        #[command(subcommand)]
+        command: LawsCommand,
+    },
+    /// One sphere between two rigid plates, each moved towards the centre by d.
+    Plates(plates::PlatesArgs),
+    /// One sphere squeezed equally by six rigid planes (a closing cube).
+    Box(plates::PlatesArgs),
+}
+
+#[derive(Subcommand, Debug)]
+enum LawsCommand {
+    /// List every registered law.
+    List,
+}
+
+fn default_out(config: Option<&Path>) -> PathBuf {
+    let stem = config
+        .and_then(|c| c.file_stem())
+        .map_or("default".into(), |s| s.to_string_lossy().into_owned());
+    PathBuf::from("out").join(stem)
+}
+
+fn init_logging(verbose: u8, log_file: Option<&Path>) -> Result<()> {
+    let level = match verbose {
+        0 => "warn",
+        1 => "info",
+        _ => "debug",
+    };
+    let stderr = fmt::layer()
+        .with_writer(std::io::stderr)
+        .with_target(false)
+        .with_filter(EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new(level)));
+    let file = match log_file {
+        Some(p) => {
+            if let Some(d) = p.parent() {
+                std::fs::create_dir_all(d)
+                    .with_context(|| format!("cannot create {}", d.display()))?;
+            }
+            let f = std::fs::File::create(p)
+                .with_context(|| format!("cannot create log file {}", p.display()))?;
+            Some(
+                fmt::layer()
+                    .json()
+                    .with_writer(std::sync::Mutex::new(f))
+                    .with_filter(EnvFilter::new("info")),
+            )
+        }
+        None => None,
+    };
+    tracing_subscriber::registry()
+        .with(stderr)
+        .with(file)
+        .init();
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match real_main(cli) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+fn real_main(cli: Cli) -> Result<ExitCode> {
+    match cli.command {
+        Command::Run { config, out, quiet } => {
+            let out = out.unwrap_or_else(|| default_out(config.as_deref()));
+            init_logging(cli.verbose, Some(&out.join("log.jsonl")))?;
+            let (cfg, origin, base): (RunConfig, String, PathBuf) = match &config {
+                Some(p) => (
+                    config::read(p)?,
+                    p.display().to_string(),
+                    p.parent()
+                        .map_or_else(|| PathBuf::from("."), Path::to_path_buf),
+                ),
+                None => (
+                    config::parse(config::DEFAULT_CONFIG, "<embedded default config>")?,
+                    "<embedded default config>".into(),
+                    PathBuf::from("."),
+                ),
+            };
+            let progress = !quiet;
+            let res = run::run(&cfg, &origin, &base, &out, progress)?;
+            print!("{}", run::report(&res, &out));
+            Ok(match &res.summary.stopped {
+                None => ExitCode::SUCCESS,
+                Some(_) => ExitCode::from(3),
+            })
+        }
+        Command::Pack { config, out } => {
+            init_logging(cli.verbose, None)?;
+            let out = out.unwrap_or_else(|| default_out(Some(&config)));
+            let cfg: PackConfig = config::read(&config)?;
+            let text = pack::pack(&cfg, &config, &out)?;
+            print!("{text}");
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Laws {
+            command: LawsCommand::List,
+        } => {
+            print!("{}", grainpress_driver::laws_list());
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Plates(args) => {
+            init_logging(cli.verbose, None)?;
+            print!(
+                "{}",
+                plates::run(&args, grainpress_loading::plates::Enclosure::TwoPlates)?
+            );
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Box(args) => {
+            init_logging(cli.verbose, None)?;
+            print!(
+                "{}",
+                plates::run(&args, grainpress_loading::plates::Enclosure::Box)?
+            );
+            Ok(ExitCode::SUCCESS)
+        }
+    }
+}

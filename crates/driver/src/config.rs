@@ -1,0 +1,249 @@
+//! The run configuration: one TOML file, one section per component.
+//!
+//! ```toml
+//! [packing]            # a deposition (see grainpress-packing), or: packing = { file = "bed.csv", die_radius = 5e-3 }
+//! [material]           # young_modulus, poisson_ratio
+//! [law.hertz]          # any registered law: `grainpress laws list`
+//! [protocol.die]       # steps, rho_end, max_cuts
+//! [solver]             # tolerance, neighbour_margin, max_iterations, linear
+//! [output]             # distributions_every, bin_width
+//! ```
+//!
+//! Every section rejects unknown fields; every error names the file, the field and the value.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use grainpress_contact::LawSpec;
+use grainpress_core::{Material, Real};
+use grainpress_loading::die::DieCompaction;
+use grainpress_model::{SystemConfig, Tolerance};
+use grainpress_packing::DepositionConfig;
+use grainpress_solver::{Backtracking, Damping, Newton, NewtonConfig};
+use serde::{Deserialize, Serialize};
+
+/// The embedded default scene of `grainpress run` without a config.
+pub const DEFAULT_CONFIG: &str = include_str!("../../../configs/default.toml");
+
+/// Where the bed comes from.
+#[derive(Debug, Clone, Serialize)]
+#[serde(untagged)]
+pub enum PackingSource {
+    /// Generate it by ballistic deposition.
+    Deposit(DepositionConfig),
+    /// Read it from a CSV file (x,y,z,r in metres).
+    File(PackingFile),
+}
+
+/// `packing = { file = "...", die_radius = ... }`.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PackingFile {
+    /// Path of the CSV, relative to the config file.
+    pub file: PathBuf,
+    /// Die radius in metres; by default the smallest cylinder around the z axis that holds
+    /// the bed.
+    #[serde(default)]
+    pub die_radius: Option<Real>,
+}
+
+impl<'de> Deserialize<'de> for PackingSource {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+        let v = toml::Value::deserialize(d)?;
+        let is_file = v.as_table().is_some_and(|t| t.contains_key("file"));
+        if is_file {
+            v.try_into()
+                .map(PackingSource::File)
+                .map_err(serde::de::Error::custom)
+        } else {
+            v.try_into()
+                .map(PackingSource::Deposit)
+                .map_err(serde::de::Error::custom)
+        }
+    }
+}
+
+/// `[protocol]`: exactly one protocol.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, rename_all = "snake_case")]
+pub enum Protocol {
+    /// Die compaction.
+    Die(DieCompaction),
+}
+
+/// Which linear solver.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum LinearKind {
+    /// Cholesky for symmetric systems, LU otherwise.
+    #[default]
+    Auto,
+    /// Sparse LU (works for every law).
+    Lu,
+}
+
+/// `[solver]`.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SolverSection {
+    /// Force tolerance.
+    pub tolerance: Tolerance,
+    /// Neighbour-list margin in mean radii.
+    pub neighbour_margin: Real,
+    /// Newton iteration limit per solve.
+    pub max_iterations: usize,
+    /// Damping schedule.
+    pub damping: Damping,
+    /// Line search.
+    pub line_search: Backtracking,
+    /// Linear solver.
+    pub linear: LinearKind,
+}
+
+impl Default for SolverSection {
+    fn default() -> Self {
+        let s = SystemConfig::default();
+        let n = NewtonConfig::default();
+        Self {
+            tolerance: s.tolerance,
+            neighbour_margin: s.neighbour_margin,
+            max_iterations: n.max_iterations,
+            damping: n.damping,
+            line_search: Backtracking::default(),
+            linear: LinearKind::Auto,
+        }
+    }
+}
+
+impl SolverSection {
+    /// The system settings.
+    pub fn system(&self) -> SystemConfig {
+        SystemConfig {
+            tolerance: self.tolerance,
+            neighbour_margin: self.neighbour_margin,
+        }
+    }
+
+    /// The Newton solver.
+    pub fn newton(&self) -> Newton {
+        Newton::new(
+            NewtonConfig {
+                max_iterations: self.max_iterations,
+                damping: self.damping,
+                ..Default::default()
+            },
+            self.line_search,
+        )
+    }
+
+    fn validate(&self) -> Result<()> {
+        let t = self.tolerance;
+        positive("solver.tolerance.relative", t.relative)?;
+        positive("solver.tolerance.absolute", t.absolute)?;
+        positive("solver.neighbour_margin", self.neighbour_margin)?;
+        if self.max_iterations == 0 {
+            bail!("solver.max_iterations = 0 is invalid: expected at least 1");
+        }
+        Ok(())
+    }
+}
+
+/// `[output]`.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct OutputSection {
+    /// Write the distributions every this many steps (the last step always).
+    pub distributions_every: usize,
+    /// Histogram bin width, in units of the mean.
+    pub bin_width: Real,
+}
+
+impl Default for OutputSection {
+    fn default() -> Self {
+        Self {
+            distributions_every: 1,
+            bin_width: 0.1,
+        }
+    }
+}
+
+/// A whole run configuration.
+#[derive(Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunConfig {
+    /// The bed.
+    pub packing: PackingSource,
+    /// The particles' material.
+    pub material: Material,
+    /// The contact law.
+    pub law: Box<dyn LawSpec>,
+    /// The loading protocol.
+    pub protocol: Protocol,
+    /// Solver settings.
+    #[serde(default)]
+    pub solver: SolverSection,
+    /// Output settings.
+    #[serde(default)]
+    pub output: OutputSection,
+}
+
+/// The `[packing]` section alone (what `grainpress pack` reads).
+#[derive(Debug, Deserialize)]
+pub struct PackConfig {
+    /// The deposition.
+    pub packing: DepositionConfig,
+}
+
+fn positive(field: &str, v: Real) -> Result<()> {
+    if !(v.is_finite() && v > 0.0) {
+        bail!("{field} = {v} is invalid: expected a finite number > 0");
+    }
+    Ok(())
+}
+
+/// Parses TOML text of a config, naming `origin` in every error.
+pub fn parse<T: serde::de::DeserializeOwned>(text: &str, origin: &str) -> Result<T> {
+    toml::from_str(text).map_err(|e| anyhow::anyhow!("{origin}: {}", e.to_string().trim_end()))
+}
+
+/// Reads and parses a config file.
+pub fn read<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("cannot read config file {}", path.display()))?;
+    parse(&text, &path.display().to_string())
+}
+
+impl RunConfig {
+    /// Checks every section; errors name the file, field and value.
+    pub fn validate(&self, origin: &str) -> Result<()> {
+        let ctx = |e: anyhow::Error| anyhow::anyhow!("{origin}: {e}");
+        self.material
+            .validate()
+            .map_err(|e| anyhow::anyhow!("{origin}: material.{e}"))?;
+        if let PackingSource::Deposit(d) = &self.packing {
+            d.validate()
+                .map_err(|e| anyhow::anyhow!("{origin}: packing: {e}"))?;
+        }
+        if let PackingSource::File(PackingFile {
+            die_radius: Some(r),
+            ..
+        }) = &self.packing
+        {
+            positive("packing.die_radius", *r).map_err(ctx)?;
+        }
+        self.law
+            .validate()
+            .map_err(|e| anyhow::anyhow!("{origin}: {e}"))?;
+        match &self.protocol {
+            Protocol::Die(d) => d
+                .validate()
+                .map_err(|e| anyhow::anyhow!("{origin}: protocol.die.{e}"))?,
+        }
+        self.solver.validate().map_err(ctx)?;
+        if self.output.distributions_every == 0 {
+            bail!("{origin}: output.distributions_every = 0 is invalid: expected at least 1");
+        }
+        positive("output.bin_width", self.output.bin_width).map_err(ctx)?;
+        Ok(())
+    }
+}

@@ -1,0 +1,173 @@
+//! Every file the driver writes, in one place. Each write is atomic (grainpress-io), so an
+//! output folder never holds a half-written file.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::Result;
+use grainpress_io::write_atomic;
+use grainpress_model::{ContactState, Other};
+use grainpress_stats::Distribution;
+
+/// An output folder.
+#[derive(Debug, Clone)]
+pub struct OutputDir {
+    dir: PathBuf,
+}
+
+/// One row of `steps.csv`.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct StepRow {
+    /// Load step (0 is the deposited bed).
+    pub step: usize,
+    /// Relative density of the bed in the die.
+    pub rho: f64,
+    /// Punch height above the floor (m).
+    pub punch_height_m: f64,
+    /// Total normal force on the punch (N).
+    pub punch_force_n: f64,
+    /// Total normal force on the floor (N).
+    pub bottom_force_n: f64,
+    /// Sum of radial contact forces on the die wall (N).
+    pub die_wall_force_n: f64,
+    /// Punch force over the die cross-section (Pa).
+    pub punch_pressure_pa: f64,
+    /// Die-wall force over the wetted wall area (Pa).
+    pub die_wall_pressure_pa: f64,
+    /// Floor force over the die cross-section (Pa).
+    pub bottom_pressure_pa: f64,
+    /// Mean coordination number, all particles.
+    pub z_mech: f64,
+    /// Mean coordination number without rattlers.
+    pub z_nonrattler: f64,
+    /// Fraction of particles that are rattlers.
+    pub rattler_fraction: f64,
+    /// Particle-particle contacts carrying force.
+    pub n_contacts_pp: usize,
+    /// Particle-wall contacts carrying force.
+    pub n_contacts_wall: usize,
+    /// Contacts with the punch.
+    pub n_contacts_punch: usize,
+    /// Contacts with the die wall.
+    pub n_contacts_die: usize,
+    /// Contacts with the floor.
+    pub n_contacts_bottom: usize,
+    /// Largest particle force imbalance over the mean contact force.
+    pub max_imbalance_rel: f64,
+    /// |punch − bottom| over the punch force.
+    pub punch_bottom_mismatch_rel: f64,
+    /// Newton iterations spent on the step (all sub-steps).
+    pub newton_iters: usize,
+    /// Sub-steps after cut-backs (1 when the step went in one).
+    pub substeps: usize,
+    /// Whether the step reached the tolerance.
+    pub converged: bool,
+    /// Wall time of the step (s).
+    pub wall_s: f64,
+}
+
+impl OutputDir {
+    /// Creates (if needed) the folder.
+    pub fn create(dir: &Path) -> Result<Self> {
+        std::fs::create_dir_all(dir)
+            .map_err(|e| anyhow::anyhow!("cannot create output folder {}: {e}", dir.display()))?;
+        Ok(Self {
+            dir: dir.to_path_buf(),
+        })
+    }
+
+    /// Path of a file in the folder.
+    pub fn path(&self, name: &str) -> PathBuf {
+        self.dir.join(name)
+    }
+
+    /// Writes rows as CSV with a header.
+    pub fn write_csv<T: serde::Serialize>(&self, name: &str, rows: &[T]) -> Result<()> {
+        write_atomic(&self.path(name), |w| {
+            let mut c = csv::Writer::from_writer(w);
+            for r in rows {
+                c.serialize(r).map_err(std::io::Error::other)?;
+            }
+            c.flush()
+        })?;
+        Ok(())
+    }
+
+    /// Writes JSON.
+    pub fn write_json<T: serde::Serialize>(&self, name: &str, v: &T) -> Result<()> {
+        grainpress_io::write_json(&self.path(name), v)?;
+        Ok(())
+    }
+
+    /// Writes `distributions.csv`: one row per histogram bin, moments repeated per row.
+    pub fn write_distributions(
+        &self,
+        name: &str,
+        dists: &[(usize, Vec<Distribution>)],
+    ) -> Result<()> {
+        write_atomic(&self.path(name), |w| {
+            writeln!(
+                w,
+                "step,name,count,mean,std,skewness,kurtosis,bin_lo,bin_hi,density"
+            )?;
+            for (step, ds) in dists {
+                for d in ds {
+                    for (b, p) in d.density.iter().enumerate() {
+                        let lo = b as f64 * d.bin_width;
+                        writeln!(
+                            w,
+                            "{step},{},{},{:e},{:e},{:e},{:e},{lo:e},{:e},{p:e}",
+                            d.name,
+                            d.count,
+                            d.mean,
+                            d.std,
+                            d.skewness,
+                            d.kurtosis,
+                            lo + d.bin_width
+                        )?;
+                    }
+                }
+            }
+            Ok(())
+        })?;
+        Ok(())
+    }
+
+    /// Writes the contacts of a state: i, j (or the wall name), force, radius, overlap, gamma.
+    pub fn write_contacts(
+        &self,
+        name: &str,
+        walls: &[&str],
+        contacts: &[ContactState],
+    ) -> Result<()> {
+        write_atomic(&self.path(name), |w| {
+            writeln!(w, "i,j,kind,force_n,contact_radius_m,overlap_m,gamma_m")?;
+            for c in contacts {
+                let (j, kind) = match c.other {
+                    Other::Particle(j) => (j.to_string(), "pp"),
+                    Other::Wall(k) => (walls[k as usize].to_string(), "wall"),
+                };
+                writeln!(
+                    w,
+                    "{},{j},{kind},{:e},{:e},{:e},{:e}",
+                    c.i, c.force, c.radius, c.overlap, c.gamma
+                )?;
+            }
+            Ok(())
+        })?;
+        Ok(())
+    }
+}
+
+/// Peak resident memory of this process in bytes (Linux; 0 where unknown).
+pub fn peak_rss_bytes() -> u64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines().find(|l| l.starts_with("VmHWM:")).and_then(|l| {
+                l.split_whitespace()
+                    .nth(1)
+                    .and_then(|kb| kb.parse::<u64>().ok())
+            })
+        })
+        .map_or(0, |kb| kb * 1024)
+}

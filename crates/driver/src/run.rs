@@ -1,0 +1,398 @@
+//! `grainpress run`: composes packing, law, solver, protocol and statistics from a config,
+//! builds only what the scene needs, and writes the outputs.
+
+use std::f64::consts::PI;
+use std::path::Path;
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use grainpress_contact::Coupling;
+use grainpress_core::{Real, Vec3};
+use grainpress_loading::LoadingError;
+use grainpress_loading::die::{self, DieSummary, StepRecord, WALL_NAMES};
+use grainpress_model::{Scene, System};
+use grainpress_solver::{FaerCholesky, FaerLu, LinearCounters, LinearSolver};
+use grainpress_stats::{Distribution, contact_distributions, coordination, wall_loads};
+use indicatif::{ProgressBar, ProgressStyle};
+use serde::Serialize;
+
+use crate::config::{LinearKind, PackingSource, Protocol, RunConfig};
+use crate::output::{OutputDir, StepRow, peak_rss_bytes};
+
+/// A bed: centres and radii in metres, and the die radius.
+pub struct Bed {
+    /// Sphere centres.
+    pub centers: Vec<Vec3>,
+    /// Sphere radii.
+    pub radii: Vec<Real>,
+    /// Die radius.
+    pub die_radius: Real,
+}
+
+/// Generates or reads the bed of a config. Relative paths are relative to `base`.
+pub fn load_bed(source: &PackingSource, base: &Path) -> Result<Bed> {
+    match source {
+        PackingSource::Deposit(cfg) => {
+            let p = grainpress_packing::deposit(cfg).context("ballistic deposition failed")?;
+            Ok(Bed {
+                centers: p.centers,
+                radii: p.radii,
+                die_radius: p.die_radius,
+            })
+        }
+        PackingSource::File(f) => {
+            let path = base.join(&f.file);
+            let p = grainpress_io::packing_csv::read_packing(&path)?;
+            let fit = p
+                .centers
+                .iter()
+                .zip(&p.radii)
+                .map(|(c, r)| c.x.hypot(c.y) + r)
+                .fold(0.0, Real::max);
+            let die_radius = f.die_radius.unwrap_or(fit);
+            if die_radius < fit * (1.0 - 1e-9) {
+                anyhow::bail!(
+                    "{}: packing.die_radius = {die_radius} is too small: the bed needs at least {fit}",
+                    path.display()
+                );
+            }
+            Ok(Bed {
+                centers: p.centers,
+                radii: p.radii,
+                die_radius,
+            })
+        }
+    }
+}
+
+/// Timing and work of a run, for summary.json.
+#[derive(Debug, Serialize, Default)]
+pub struct Timing {
+    /// Whole run, seconds.
+    pub total_s: f64,
+    /// Packing generation or reading.
+    pub packing_s: f64,
+    /// Neighbour search.
+    pub neighbour_s: f64,
+    /// Law evaluation and assembly at accepted points.
+    pub evaluate_s: f64,
+    /// Law evaluation and assembly at line-search trial points.
+    pub line_search_s: f64,
+    /// Numeric factorisations.
+    pub factor_s: f64,
+    /// Triangular solves.
+    pub solve_s: f64,
+    /// Statistics and output.
+    pub output_s: f64,
+}
+
+#[derive(Debug, Serialize)]
+struct StepSummary {
+    step: usize,
+    rho: Real,
+    newton_iters: usize,
+    substeps: usize,
+    final_error: Real,
+    rebuilds: usize,
+}
+
+#[derive(Debug, Serialize)]
+struct Summary<'a> {
+    grainpress_version: &'static str,
+    config_origin: &'a str,
+    config: &'a RunConfig,
+    n_particles: usize,
+    die_radius_m: Real,
+    law: &'static str,
+    linear_solver: &'static str,
+    completed: bool,
+    protocol: &'a DieSummary,
+    jamming_onset: Option<JamOnset>,
+    steps: &'a [StepSummary],
+    timing: &'a Timing,
+    linear: &'a LinearCounters,
+    neighbour_builds: u64,
+    peak_rss_bytes: u64,
+}
+
+#[derive(Debug, Serialize, Clone, Copy)]
+struct JamOnset {
+    step: usize,
+    rho: Real,
+}
+
+/// What a run produced.
+pub struct RunResult {
+    /// Rows of steps.csv.
+    pub rows: Vec<StepRow>,
+    /// The protocol summary.
+    pub summary: DieSummary,
+}
+
+/// Runs a die compaction from a config, writing into `out`.
+pub fn run(
+    cfg: &RunConfig,
+    origin: &str,
+    base: &Path,
+    out: &Path,
+    progress: bool,
+) -> Result<RunResult> {
+    let t_all = Instant::now();
+    cfg.validate(origin)?;
+    let Protocol::Die(protocol) = &cfg.protocol;
+    let out = OutputDir::create(out)?;
+    let mut timing = Timing::default();
+
+    let t = Instant::now();
+    let bed = load_bed(&cfg.packing, base)?;
+    timing.packing_s = t.elapsed().as_secs_f64();
+    let n = bed.centers.len();
+    anyhow::ensure!(n > 0, "{origin}: the bed holds no sphere");
+    tracing::info!(n, die_radius = bed.die_radius, "bed ready");
+
+    let scene = die::die_scene(
+        Scene {
+            centers: bed.centers,
+            radii: bed.radii,
+            materials: vec![cfg.material; n],
+            walls: vec![],
+        },
+        bed.die_radius,
+    );
+    let law = cfg
+        .law
+        .build()
+        .map_err(|e| anyhow::anyhow!("{origin}: {e}"))?;
+    let law_name = law.name();
+    let coupling = law.coupling();
+    let mut system = System::new(scene, law, cfg.solver.system());
+    // Leave out what the scene does not need: Cholesky for symmetric (pairwise) systems.
+    let mut linear: Box<dyn LinearSolver> = match (coupling, cfg.solver.linear) {
+        (Coupling::Pairwise, LinearKind::Auto) => Box::new(FaerCholesky::default()),
+        _ => Box::new(FaerLu::default()),
+    };
+    let newton = cfg.solver.newton();
+    let force_floor = cfg.solver.tolerance.absolute * system.scene.force_scale();
+    let jam_threshold = 1e4 * force_floor;
+    let rd = bed.die_radius;
+
+    let bar = if progress {
+        ProgressBar::new(protocol.steps as u64)
+    } else {
+        ProgressBar::hidden()
+    };
+    bar.set_style(
+        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} steps  {msg}")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+
+    let mut rows: Vec<StepRow> = Vec::new();
+    let mut steps: Vec<StepSummary> = Vec::new();
+    let mut dists: Vec<(usize, Vec<Distribution>)> = Vec::new();
+    let mut jam: Option<JamOnset> = None;
+    let mut t_step = Instant::now();
+    let mut output_s = 0.0;
+    let every = cfg.output.distributions_every;
+    let bin = cfg.output.bin_width;
+
+    let summary = die::run(
+        protocol,
+        &mut system,
+        &newton,
+        linear.as_mut(),
+        |sys, rec: &StepRecord| {
+            let t_out = Instant::now();
+            let states = sys.contact_states();
+            let z = coordination(sys.scene.len(), &states, force_floor);
+            let loads = wall_loads(&WALL_NAMES, &states, force_floor);
+            let (fb, fw, fp) = (
+                loads[die::BOTTOM].force,
+                loads[die::DIE].force,
+                loads[die::PUNCH].force,
+            );
+            let mean_force = {
+                let loaded: Vec<Real> = states
+                    .iter()
+                    .map(|c| c.force)
+                    .filter(|&f| f > force_floor)
+                    .collect();
+                if loaded.is_empty() {
+                    0.0
+                } else {
+                    loaded.iter().sum::<Real>() / loaded.len() as Real
+                }
+            };
+            let max_imb = sys
+                .imbalance()
+                .iter()
+                .map(|f| f.norm())
+                .fold(0.0, Real::max);
+            if jam.is_none() && fp > jam_threshold {
+                jam = Some(JamOnset {
+                    step: rec.step,
+                    rho: rec.rho,
+                });
+                tracing::info!(step = rec.step, rho = rec.rho, "jamming onset");
+            }
+            rows.push(StepRow {
+                step: rec.step,
+                rho: rec.rho,
+                punch_height_m: rec.height,
+                punch_force_n: fp,
+                bottom_force_n: fb,
+                die_wall_force_n: fw,
+                punch_pressure_pa: fp / (PI * rd * rd),
+                die_wall_pressure_pa: fw / (2.0 * PI * rd * rec.height),
+                bottom_pressure_pa: fb / (PI * rd * rd),
+                z_mech: z.z_mech,
+                z_nonrattler: z.z_nonrattler,
+                rattler_fraction: z.rattler_fraction,
+                n_contacts_pp: z.n_contacts_pp,
+                n_contacts_wall: z.n_contacts_wall,
+                n_contacts_punch: loads[die::PUNCH].contacts,
+                n_contacts_die: loads[die::DIE].contacts,
+                n_contacts_bottom: loads[die::BOTTOM].contacts,
+                max_imbalance_rel: if mean_force > 0.0 {
+                    max_imb / mean_force
+                } else {
+                    0.0
+                },
+                punch_bottom_mismatch_rel: if fp > 0.0 { (fp - fb).abs() / fp } else { 0.0 },
+                newton_iters: rec.newton_iters,
+                substeps: rec.substeps,
+                converged: true,
+                wall_s: t_step.elapsed().as_secs_f64(),
+            });
+            steps.push(StepSummary {
+                step: rec.step,
+                rho: rec.rho,
+                newton_iters: rec.newton_iters,
+                substeps: rec.substeps,
+                final_error: rec.final_error,
+                rebuilds: rec.rebuilds,
+            });
+            if rec.step % every == 0 || rec.step == protocol.steps {
+                dists.push((
+                    rec.step,
+                    contact_distributions(&WALL_NAMES, &sys.scene.radii, &states, force_floor, bin),
+                ));
+            }
+            out.write_csv("steps.csv", &rows)
+                .map_err(|e| LoadingError::Observer(e.to_string()))?;
+            bar.set_message(format!(
+                "rho {:.3}  Z {:.2}  newton {}",
+                rec.rho, z.z_mech, rec.newton_iters
+            ));
+            bar.inc(1);
+            output_s += t_out.elapsed().as_secs_f64();
+            t_step = Instant::now();
+            Ok(())
+        },
+    )?;
+    bar.finish_and_clear();
+
+    let t_out = Instant::now();
+    let states = system.contact_states();
+    let last_step = rows.last().map_or(0, |r| r.step);
+    if dists.last().map(|d| d.0) != Some(last_step) && last_step > 0 {
+        dists.push((
+            last_step,
+            contact_distributions(&WALL_NAMES, &system.scene.radii, &states, force_floor, bin),
+        ));
+    }
+    out.write_csv("steps.csv", &rows)?;
+    out.write_distributions("distributions.csv", &dists)?;
+    out.write_contacts("contacts.csv", &WALL_NAMES, &states)?;
+    let header = vec![
+        (
+            "content".to_string(),
+            "final equilibrium positions of a grainpress run".to_string(),
+        ),
+        ("config".to_string(), origin.to_string()),
+        ("step".to_string(), last_step.to_string()),
+        ("die_radius_m".to_string(), format!("{rd:e}")),
+        (
+            "punch_height_m".to_string(),
+            format!("{:e}", die::punch_height(&system.scene)),
+        ),
+    ];
+    grainpress_io::packing_csv::write_packing(
+        &out.path("final.csv"),
+        &system.scene.centers,
+        &system.scene.radii,
+        &header,
+    )?;
+    out.write_json("state.json", &system.save_state())?;
+    output_s += t_out.elapsed().as_secs_f64();
+
+    let c = &system.counters;
+    timing.neighbour_s = c.neighbour_s;
+    timing.evaluate_s = c.newton.evaluate_s;
+    timing.line_search_s = c.newton.line_search_s;
+    timing.factor_s = c.newton.factor_s;
+    timing.solve_s = c.newton.solve_s;
+    timing.output_s = output_s;
+    timing.total_s = t_all.elapsed().as_secs_f64();
+    let s = Summary {
+        grainpress_version: env!("CARGO_PKG_VERSION"),
+        config_origin: origin,
+        config: cfg,
+        n_particles: n,
+        die_radius_m: rd,
+        law: law_name,
+        linear_solver: linear.name(),
+        completed: summary.stopped.is_none(),
+        protocol: &summary,
+        jamming_onset: jam,
+        steps: &steps,
+        timing: &timing,
+        linear: linear.counters(),
+        neighbour_builds: c.neighbour_builds,
+        peak_rss_bytes: peak_rss_bytes(),
+    };
+    out.write_json("summary.json", &s)?;
+    Ok(RunResult { rows, summary })
+}
+
+/// The text printed after a run: where it got, how accurate, how long.
+pub fn report(res: &RunResult, out: &Path) -> String {
+    let s = &res.summary;
+    let mut t = String::new();
+    use std::fmt::Write;
+    let _ = writeln!(
+        t,
+        "die compaction: {}/{} steps, {} Newton iterations, {} step cuts",
+        s.steps_done, s.steps, s.newton_iters_total, s.cutbacks
+    );
+    if let Some(last) = res.rows.last() {
+        let worst = res
+            .rows
+            .iter()
+            .map(|r| r.max_imbalance_rel)
+            .fold(0.0, f64::max);
+        let _ = writeln!(
+            t,
+            "final: rho {:.4}  Z {:.3}  Z(non-rattlers) {:.3}  punch {:.4e} Pa  die wall {:.4e} Pa",
+            last.rho,
+            last.z_mech,
+            last.z_nonrattler,
+            last.punch_pressure_pa,
+            last.die_wall_pressure_pa
+        );
+        let total: f64 = res.rows.iter().map(|r| r.wall_s).sum();
+        let _ = writeln!(
+            t,
+            "error: max force imbalance {worst:.2e} of the mean contact force over all steps; time {total:.2} s in steps"
+        );
+    }
+    if let Some(stop) = &s.stopped {
+        let _ = writeln!(
+            t,
+            "stopped at step {}: {:?} after {} iterations, residual {:.3e} (error measure {:.3e}); outputs hold the last converged step",
+            stop.step, stop.status, stop.iterations, stop.residual, stop.error
+        );
+    }
+    let _ = writeln!(t, "outputs in {}", out.display());
+    t
+}
