@@ -230,7 +230,10 @@ pub fn hertz_force(pair: &ContactPair, h: Real) -> NormalForce {
     }
     let nh = hertz_coefficient(pair);
     let sh = h.sqrt();
-    NormalForce { force: nh * h * sh, stiffness: 1.5 * nh * sh }
+    NormalForce {
+        force: nh * h * sh,
+        stiffness: 1.5 * nh * sh,
+    }
 }
 
 /// Hertz's contact radius a = sqrt(R* h) and da/dh; zero for h <= 0.
@@ -253,20 +256,35 @@ mod tests {
     use super::*;
 
     fn particle(radius: Real, nu: Real) -> Particle {
-        Particle { radius, material: Material { young_modulus: 7e9, poisson_ratio: nu } }
+        Particle {
+            radius,
+            material: Material {
+                young_modulus: 7e9,
+                poisson_ratio: nu,
+            },
+        }
     }
 
     #[test]
     fn effective_properties() {
         let a = particle(1.0, 0.35);
-        let pp = ContactPair { a, b: Counterpart::Particle(a) };
+        let pp = ContactPair {
+            a,
+            b: Counterpart::Particle(a),
+        };
         assert!((pp.effective_radius() - 0.5).abs() < 1e-15);
         let es = 7e9 / (1.0 - 0.35f64.powi(2));
         assert!((pp.effective_modulus() - es / 2.0).abs() < 1e-3);
-        let pw = ContactPair { a, b: Counterpart::Plane };
+        let pw = ContactPair {
+            a,
+            b: Counterpart::Plane,
+        };
         assert_eq!(pw.effective_radius(), 1.0);
         assert!((pw.effective_modulus() - es).abs() < 1e-3);
-        let cyl = ContactPair { a, b: Counterpart::CylinderInside { radius: 40.0 } };
+        let cyl = ContactPair {
+            a,
+            b: Counterpart::CylinderInside { radius: 40.0 },
+        };
         // Between the plane (R) and the doubly curved value; about 1.3 % above R at 40 R.
         let r = cyl.effective_radius();
         assert!(r > 1.0 && r < 1.02, "{r}");

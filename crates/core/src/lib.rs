@@ -39,7 +39,11 @@ pub struct InvalidParameter {
 impl InvalidParameter {
     /// Builds the error for `field = value`, explaining what is `expected`.
     pub fn new(field: impl Into<String>, value: Real, expected: impl Into<String>) -> Self {
-        Self { field: field.into(), value, expected: expected.into() }
+        Self {
+            field: field.into(),
+            value,
+            expected: expected.into(),
+        }
     }
 }
 
@@ -48,7 +52,11 @@ pub fn require_positive(field: &str, value: Real) -> Result<Real, InvalidParamet
     if value.is_finite() && value > 0.0 {
         Ok(value)
     } else {
-        Err(InvalidParameter::new(field, value, "expected a finite number > 0"))
+        Err(InvalidParameter::new(
+            field,
+            value,
+            "expected a finite number > 0",
+        ))
     }
 }
 
@@ -79,10 +87,27 @@ mod tests {
 
     #[test]
     fn material_rejects_out_of_range_poisson_ratio() {
-        let m = Material { young_modulus: 7e9, poisson_ratio: 0.6 };
+        let m = Material {
+            young_modulus: 7e9,
+            poisson_ratio: 0.6,
+        };
         let err = m.validate().unwrap_err();
         assert_eq!(err.field, "poisson_ratio");
-        assert!(Material { young_modulus: 7e9, poisson_ratio: 0.35 }.validate().is_ok());
-        assert!(Material { young_modulus: -1.0, poisson_ratio: 0.35 }.validate().is_err());
+        assert!(
+            Material {
+                young_modulus: 7e9,
+                poisson_ratio: 0.35
+            }
+            .validate()
+            .is_ok()
+        );
+        assert!(
+            Material {
+                young_modulus: -1.0,
+                poisson_ratio: 0.35
+            }
+            .validate()
+            .is_err()
+        );
     }
 }

@@ -55,7 +55,11 @@ impl ContactLaw for Hertz {
     }
 
     fn energy(&self, pair: &ContactPair, h: Real) -> Option<Real> {
-        Some(if h > 0.0 { 0.4 * hertz_coefficient(pair) * h * h * h.sqrt() } else { 0.0 })
+        Some(if h > 0.0 {
+            0.4 * hertz_coefficient(pair) * h * h * h.sqrt()
+        } else {
+            0.0
+        })
     }
 
     fn contact_radius(&self, pair: &ContactPair, h: Real) -> (Real, Real) {
@@ -71,10 +75,19 @@ mod tests {
     use proptest::prelude::*;
 
     fn pair(ra: Real, rb: Option<Real>, nu: Real) -> ContactPair {
-        let m = Material { young_modulus: 7e9, poisson_ratio: nu };
-        let a = Particle { radius: ra, material: m };
+        let m = Material {
+            young_modulus: 7e9,
+            poisson_ratio: nu,
+        };
+        let a = Particle {
+            radius: ra,
+            material: m,
+        };
         let b = match rb {
-            Some(r) => Counterpart::Particle(Particle { radius: r, material: m }),
+            Some(r) => Counterpart::Particle(Particle {
+                radius: r,
+                material: m,
+            }),
             None => Counterpart::Plane,
         };
         ContactPair { a, b }
@@ -106,7 +119,9 @@ mod tests {
         }
         let doc: Doc = toml::from_str("[law.hertz]\n").unwrap();
         assert!(doc.law.build().is_ok());
-        let err = toml::from_str::<Doc>("[law.hertz]\nstiffness = 2\n").err().unwrap();
+        let err = toml::from_str::<Doc>("[law.hertz]\nstiffness = 2\n")
+            .err()
+            .unwrap();
         assert!(err.to_string().contains("stiffness"), "{err}");
     }
 

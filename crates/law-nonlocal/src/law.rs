@@ -46,7 +46,10 @@ pub struct NonlocalSpec {
 
 impl Default for NonlocalSpec {
     fn default() -> Self {
-        Self { form: default_form(), scale: default_scale() }
+        Self {
+            form: default_form(),
+            scale: default_scale(),
+        }
     }
 }
 
@@ -64,7 +67,11 @@ impl LawSpec for NonlocalSpec {
 
     fn build(&self) -> Result<Box<dyn ContactLaw>, LawError> {
         self.validate()?;
-        Ok(Box::new(Nonlocal { form: self.form, scale: self.scale, tables: Default::default() }))
+        Ok(Box::new(Nonlocal {
+            form: self.form,
+            scale: self.scale,
+            tables: Default::default(),
+        }))
     }
 }
 
@@ -95,7 +102,11 @@ pub struct Nonlocal {
 impl Nonlocal {
     /// A law with the given form and scale (tables are built on first use or in `prepare`).
     pub fn new(form: NonlocalForm, scale: Real) -> Self {
-        Self { form, scale, tables: Default::default() }
+        Self {
+            form,
+            scale,
+            tables: Default::default(),
+        }
     }
 
     fn tables(&self, nu: Real) -> Arc<Tables> {
@@ -104,7 +115,11 @@ impl Nonlocal {
                 return found.clone();
             }
         }
-        let built = Arc::new(Tables { nu, kernel: CrossKernel::new(nu), self_term: SelfTerm::new(nu) });
+        let built = Arc::new(Tables {
+            nu,
+            kernel: CrossKernel::new(nu),
+            self_term: SelfTerm::new(nu),
+        });
         match self.tables.write() {
             Ok(mut t) => {
                 if let Some(found) = t.iter().find(|t| t.nu == nu) {
@@ -152,13 +167,27 @@ impl ContactLaw for Nonlocal {
 
 impl NonlocalCoupling for Nonlocal {
     fn cross(&self, particle: &Particle, cos_theta: Real) -> Influence {
-        let k = self.tables(particle.material.poisson_ratio).kernel.eval(cos_theta);
-        Influence { value: k.k, derivative: k.dk_dcos, clamped: k.clamped }
+        let k = self
+            .tables(particle.material.poisson_ratio)
+            .kernel
+            .eval(cos_theta);
+        Influence {
+            value: k.k,
+            derivative: k.dk_dcos,
+            clamped: k.clamped,
+        }
     }
 
     fn self_term(&self, particle: &Particle, a_over_r: Real) -> Influence {
-        let s = self.tables(particle.material.poisson_ratio).self_term.eval(a_over_r);
-        Influence { value: s.s, derivative: s.ds_da, clamped: s.clamped }
+        let s = self
+            .tables(particle.material.poisson_ratio)
+            .self_term
+            .eval(a_over_r);
+        Influence {
+            value: s.s,
+            derivative: s.ds_da,
+            clamped: s.clamped,
+        }
     }
 
     fn form(&self) -> NonlocalForm {

@@ -7,8 +7,8 @@
 #![warn(missing_docs)]
 
 pub mod kernel;
+pub mod law;
 pub mod modes;
 pub mod self_term;
-pub mod law;
 
 pub use law::{Nonlocal, NonlocalSpec};

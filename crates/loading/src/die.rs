@@ -37,7 +37,11 @@ pub struct DieCompaction {
 
 impl Default for DieCompaction {
     fn default() -> Self {
-        Self { steps: 125, rho_end: 1.0, max_cuts: 6 }
+        Self {
+            steps: 125,
+            rho_end: 1.0,
+            max_cuts: 6,
+        }
     }
 }
 
@@ -46,13 +50,25 @@ impl DieCompaction {
     pub fn validate(&self) -> Result<(), grainpress_core::InvalidParameter> {
         use grainpress_core::InvalidParameter as E;
         if self.steps == 0 || self.steps > 1_000_000 {
-            return Err(E::new("steps", self.steps as Real, "expected 1 <= steps <= 1000000"));
+            return Err(E::new(
+                "steps",
+                self.steps as Real,
+                "expected 1 <= steps <= 1000000",
+            ));
         }
         if !(self.rho_end.is_finite() && self.rho_end > 0.0 && self.rho_end <= 1.5) {
-            return Err(E::new("rho_end", self.rho_end, "expected 0 < rho_end <= 1.5"));
+            return Err(E::new(
+                "rho_end",
+                self.rho_end,
+                "expected 0 < rho_end <= 1.5",
+            ));
         }
         if self.max_cuts > 20 {
-            return Err(E::new("max_cuts", self.max_cuts as Real, "expected max_cuts <= 20"));
+            return Err(E::new(
+                "max_cuts",
+                self.max_cuts as Real,
+                "expected max_cuts <= 20",
+            ));
         }
         Ok(())
     }
@@ -70,7 +86,12 @@ pub fn die_walls(die_radius: Real, h: Real) -> Vec<Wall> {
 /// Puts the spheres of `scene` (its walls are replaced) into a die; the punch starts at
 /// H0 = max(z + r).
 pub fn die_scene(mut scene: Scene, die_radius: Real) -> Scene {
-    let h0 = scene.centers.iter().zip(&scene.radii).map(|(c, r)| c.z + r).fold(0.0, Real::max);
+    let h0 = scene
+        .centers
+        .iter()
+        .zip(&scene.radii)
+        .map(|(c, r)| c.z + r)
+        .fold(0.0, Real::max);
     scene.walls = die_walls(die_radius, h0);
     scene
 }
@@ -187,7 +208,10 @@ where
         stopped: None,
     };
     if h_end >= h0 {
-        return Err(LoadingError::NothingToDo { rho_end: cfg.rho_end, rho0: summary.rho0 });
+        return Err(LoadingError::NothingToDo {
+            rho_end: cfg.rho_end,
+            rho0: summary.rho0,
+        });
     }
     let dh = (h0 - h_end) / cfg.steps as Real;
     // Increment of the last converged step, for the secant predictor.
@@ -224,7 +248,13 @@ where
                 // Secant predictor input: the increment of this (sub-)step, scaled per dh.
                 let scale = dh / (h_prev - h);
                 last_increment = Some(
-                    system.scene.centers.iter().zip(&before).map(|(a, b)| (a - b) * scale).collect(),
+                    system
+                        .scene
+                        .centers
+                        .iter()
+                        .zip(&before)
+                        .map(|(a, b)| (a - b) * scale)
+                        .collect(),
                 );
                 report = Some(rep);
             }
@@ -269,10 +299,19 @@ where
                     step,
                     status: f.outcome.status,
                     iterations: f.outcome.iterations,
-                    residual: f.outcome.residual_norms.last().copied().unwrap_or(Real::NAN),
+                    residual: f
+                        .outcome
+                        .residual_norms
+                        .last()
+                        .copied()
+                        .unwrap_or(Real::NAN),
                     error: f.outcome.final_error(),
                 });
-                tracing::error!(step, "load step failed after {} cuts; stopping", cfg.max_cuts);
+                tracing::error!(
+                    step,
+                    "load step failed after {} cuts; stopping",
+                    cfg.max_cuts
+                );
                 break;
             }
         }

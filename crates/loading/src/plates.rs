@@ -49,7 +49,11 @@ pub struct PlateRun {
 }
 
 fn walls(enclosure: Enclosure, d: Real) -> Vec<Wall> {
-    let s = if enclosure == Enclosure::StackedPair { 2.0 - d } else { 1.0 - d };
+    let s = if enclosure == Enclosure::StackedPair {
+        2.0 - d
+    } else {
+        1.0 - d
+    };
     let mut w = vec![
         Wall::plane("bottom", Vec3::new(0.0, 0.0, -s), Vec3::z()),
         Wall::plane("top", Vec3::new(0.0, 0.0, s), -Vec3::z()),
@@ -78,15 +82,26 @@ pub fn run(
     newton: &Newton,
     linear: &mut dyn LinearSolver,
 ) -> PlateRun {
-    let material = Material { young_modulus: 1.0, poisson_ratio };
+    let material = Material {
+        young_modulus: 1.0,
+        poisson_ratio,
+    };
     let centers = match enclosure {
         Enclosure::StackedPair => vec![Vec3::new(0.0, 0.0, -1.0), Vec3::new(0.0, 0.0, 1.0)],
         Enclosure::TwoPlates | Enclosure::Box => vec![Vec3::zeros()],
     };
     let n = centers.len();
-    let scene = Scene { centers, radii: vec![1.0; n], materials: vec![material; n], walls: walls(enclosure, 0.0) };
+    let scene = Scene {
+        centers,
+        radii: vec![1.0; n],
+        materials: vec![material; n],
+        walls: walls(enclosure, 0.0),
+    };
     let mut sys = System::new(scene, law, config);
-    let mut out = PlateRun { records: Vec::with_capacity(steps), stopped: None };
+    let mut out = PlateRun {
+        records: Vec::with_capacity(steps),
+        stopped: None,
+    };
     let mut d_done = 0.0;
     for k in 1..=steps {
         let d_target = d_max * k as Real / steps as Real;
@@ -120,7 +135,9 @@ pub fn run(
             .contact_states()
             .iter()
             .filter(|c| c.other == Other::Wall(top))
-            .fold((0.0_f64, 0.0_f64), |(f, a), c| (f + c.force, a.max(c.radius)));
+            .fold((0.0_f64, 0.0_f64), |(f, a), c| {
+                (f + c.force, a.max(c.radius))
+            });
         out.records.push(PlateRecord {
             d_over_r: d_target,
             force_over_er2: force,

@@ -40,7 +40,10 @@ pub struct ContactList {
 }
 
 fn particle(scene: &Scene, i: usize) -> Particle {
-    Particle { radius: scene.radii[i], material: scene.materials[i] }
+    Particle {
+        radius: scene.radii[i],
+        material: scene.materials[i],
+    }
 }
 
 impl ContactList {
@@ -54,7 +57,11 @@ impl ContactList {
                 a: particle(scene, i as usize),
                 b: Counterpart::Particle(particle(scene, j as usize)),
             };
-            contacts.push(Contact { i, other: Other::Particle(j), pair });
+            contacts.push(Contact {
+                i,
+                other: Other::Particle(j),
+                pair,
+            });
         }
         let n_pairs = contacts.len();
         for (i, w) in walls {
@@ -65,7 +72,10 @@ impl ContactList {
             contacts.push(Contact {
                 i,
                 other: Other::Wall(w),
-                pair: ContactPair { a: particle(scene, i as usize), b },
+                pair: ContactPair {
+                    a: particle(scene, i as usize),
+                    b,
+                },
             });
         }
         Self {

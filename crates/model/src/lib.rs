@@ -16,4 +16,6 @@ pub mod system;
 
 pub use contacts::{Contact, ContactList, Other};
 pub use scene::Scene;
-pub use system::{ContactState, SolveReport, State, System, SystemConfig, SystemCounters, Tolerance};
+pub use system::{
+    ContactState, SolveReport, State, System, SystemConfig, SystemCounters, Tolerance,
+};

@@ -69,7 +69,11 @@ struct Geo {
 /// Where triplets go.
 enum Sink<'a> {
     Record(&'a mut Vec<(usize, usize)>),
-    Scatter { slots: &'a [usize], jac: &'a mut [Real], next: usize },
+    Scatter {
+        slots: &'a [usize],
+        jac: &'a mut [Real],
+        next: usize,
+    },
     None,
 }
 
@@ -125,7 +129,10 @@ pub struct NonlocalTotals {
 }
 
 fn particle(scene: &Scene, i: usize) -> Particle {
-    Particle { radius: scene.radii[i], material: scene.materials[i] }
+    Particle {
+        radius: scene.radii[i],
+        material: scene.materials[i],
+    }
 }
 
 impl NonlocalLayout {
@@ -147,7 +154,12 @@ impl NonlocalLayout {
         }
         let offset = 3 * n;
         let dim = offset + list.len();
-        let mut layout = Self { pattern: CscPattern::from_entries(0, vec![]), slots: vec![], sides, offset };
+        let mut layout = Self {
+            pattern: CscPattern::from_entries(0, vec![]),
+            slots: vec![],
+            sides,
+            offset,
+        };
         let mut entries: Vec<(usize, usize)> = (0..dim).map(|i| (i, i)).collect();
         let u: Vec<Real> = scene
             .centers
@@ -156,11 +168,23 @@ impl NonlocalLayout {
             .chain(std::iter::repeat_n(0.0, list.len()))
             .collect();
         let mut r = vec![0.0; dim];
-        layout.assemble(scene, law, nl, list, kappa, &u, &mut r, &mut Sink::Record(&mut entries));
+        layout.assemble(
+            scene,
+            law,
+            nl,
+            list,
+            kappa,
+            &u,
+            &mut r,
+            &mut Sink::Record(&mut entries),
+        );
         let diag_count = dim;
         let recorded = entries[diag_count..].to_vec();
         let pattern = CscPattern::from_entries(dim, entries);
-        layout.slots = recorded.iter().map(|&(r, c)| pattern.find(r, c).expect("recorded entry")).collect();
+        layout.slots = recorded
+            .iter()
+            .map(|&(r, c)| pattern.find(r, c).expect("recorded entry"))
+            .collect();
         layout.pattern = pattern;
         layout
     }
@@ -191,7 +215,11 @@ impl NonlocalLayout {
         match jac {
             Some(j) => {
                 j.iter_mut().for_each(|v| *v = 0.0);
-                let mut sink = Sink::Scatter { slots: &self.slots, jac: j, next: 0 };
+                let mut sink = Sink::Scatter {
+                    slots: &self.slots,
+                    jac: j,
+                    next: 0,
+                };
                 let t = self.assemble(scene, law, nl, list, kappa, u, r, &mut sink);
                 if let Sink::Scatter { next, .. } = sink {
                     debug_assert_eq!(next, self.slots.len());
@@ -400,7 +428,15 @@ fn direction(list: &ContactList, geo: &[Geo], k: usize, p: usize) -> (Vec3, Opti
 
 /// Adds `d * d h_geom,k / dx` to the gradients of `p` (a particle of k) and of k's other
 /// particle.
-fn dh_geom(list: &ContactList, geo: &[Geo], k: usize, p: usize, d: Real, g_p: &mut Vec3, g_q: &mut Vec3) {
+fn dh_geom(
+    list: &ContactList,
+    geo: &[Geo],
+    k: usize,
+    p: usize,
+    d: Real,
+    g_p: &mut Vec3,
+    g_q: &mut Vec3,
+) {
     let c = &list.contacts[k];
     let n = geo[k].n;
     match c.other {
@@ -419,7 +455,14 @@ fn dh_geom(list: &ContactList, geo: &[Geo], k: usize, p: usize, d: Real, g_p: &m
 }
 
 /// Adds `d * d h_geom,c / dx` to the gradients of c's particle i and c's particle j.
-fn dh_geom_first(list: &ContactList, geo: &[Geo], c: usize, d: Real, g_i: &mut Vec3, g_j: &mut Vec3) {
+fn dh_geom_first(
+    list: &ContactList,
+    geo: &[Geo],
+    c: usize,
+    d: Real,
+    g_i: &mut Vec3,
+    g_j: &mut Vec3,
+) {
     let n = geo[c].n;
     *g_i -= n * d;
     if let Other::Particle(_) = list.contacts[c].other {
@@ -429,7 +472,15 @@ fn dh_geom_first(list: &ContactList, geo: &[Geo], c: usize, d: Real, g_i: &mut V
 
 /// Adds `d * (d e_pk/dx)^T v` for the direction e_pk from particle p to contact k, to the
 /// gradients of p and of k's other particle q (if any).
-fn de_dot(geo: &[Geo], k: usize, q: Option<usize>, v: &Vec3, d: Real, g_p: &mut Vec3, g_q: &mut Vec3) {
+fn de_dot(
+    geo: &[Geo],
+    k: usize,
+    q: Option<usize>,
+    v: &Vec3,
+    d: Real,
+    g_p: &mut Vec3,
+    g_q: &mut Vec3,
+) {
     let g = &geo[k];
     match q {
         Some(_) => {

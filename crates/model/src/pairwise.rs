@@ -54,14 +54,19 @@ impl PairwiseLayout {
         }
         let pattern = CscPattern::from_entries(3 * n, e);
         let find = |r, c| pattern.find(r, c).expect("entry in pattern");
-        let diag = (0..n).map(|i| LOWER.map(|(a, b)| find(3 * i + a, 3 * i + b))).collect();
+        let diag = (0..n)
+            .map(|i| LOWER.map(|(a, b)| find(3 * i + a, 3 * i + b)))
+            .collect();
         let off = list.contacts[..list.n_pairs]
             .iter()
             .map(|c| {
-                let (i, j) = (c.i as usize, match c.other {
-                    Other::Particle(j) => j as usize,
-                    Other::Wall(_) => unreachable!(),
-                });
+                let (i, j) = (
+                    c.i as usize,
+                    match c.other {
+                        Other::Particle(j) => j as usize,
+                        Other::Wall(_) => unreachable!(),
+                    },
+                );
                 let mut s = [0; 9];
                 for a in 0..3 {
                     for b in 0..3 {
@@ -113,7 +118,10 @@ pub fn evaluate(
         j.iter_mut().for_each(|v| *v = 0.0);
     }
     let x = |i: usize| Vec3::new(u[3 * i], u[3 * i + 1], u[3 * i + 2]);
-    let mut tot = Totals { energy: Some(0.0), ..Default::default() };
+    let mut tot = Totals {
+        energy: Some(0.0),
+        ..Default::default()
+    };
     for (ci, c) in list.contacts.iter().enumerate() {
         let i = c.i as usize;
         let xi = x(i);
@@ -159,8 +167,8 @@ pub fn evaluate(
                     r[3 * i + a] -= nf.force * nu[a];
                 }
                 if let Some(jm) = jac.as_deref_mut() {
-                    let k = nu * nu.transpose() * nf.stiffness
-                        - wall.distance_hessian(&xi) * nf.force;
+                    let k =
+                        nu * nu.transpose() * nf.stiffness - wall.distance_hessian(&xi) * nf.force;
                     add_lower(jm, &layout.diag[i], &k);
                 }
             }

@@ -36,7 +36,11 @@ impl Scene {
     /// modulus.
     pub fn force_scale(&self) -> Real {
         let r = self.mean_radius();
-        let e = self.materials.iter().map(|m| m.plane_strain_modulus()).sum::<Real>()
+        let e = self
+            .materials
+            .iter()
+            .map(|m| m.plane_strain_modulus())
+            .sum::<Real>()
             / self.materials.len().max(1) as Real;
         e * r * r
     }

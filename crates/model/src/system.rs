@@ -30,7 +30,10 @@ pub struct Tolerance {
 
 impl Default for Tolerance {
     fn default() -> Self {
-        Self { relative: 1e-8, absolute: 1e-12 }
+        Self {
+            relative: 1e-8,
+            absolute: 1e-12,
+        }
     }
 }
 
@@ -46,7 +49,10 @@ pub struct SystemConfig {
 
 impl Default for SystemConfig {
     fn default() -> Self {
-        Self { tolerance: Tolerance::default(), neighbour_margin: 0.15 }
+        Self {
+            tolerance: Tolerance::default(),
+            neighbour_margin: 0.15,
+        }
     }
 }
 
@@ -150,7 +156,11 @@ impl System {
             .zip(&self.gammas)
             .map(|(c, g)| (c.i, c.other, *g))
             .collect();
-        State { centers: self.scene.centers.clone(), walls: self.scene.walls.clone(), gammas }
+        State {
+            centers: self.scene.centers.clone(),
+            walls: self.scene.walls.clone(),
+            gammas,
+        }
     }
 
     /// Restores a state saved by [`System::save_state`].
@@ -169,8 +179,12 @@ impl System {
         }
         let map: std::collections::HashMap<(u32, Other), Real> =
             by_contact.iter().map(|&(i, o, g)| ((i, o), g)).collect();
-        self.gammas =
-            self.list.contacts.iter().map(|c| map.get(&(c.i, c.other)).copied().unwrap_or(0.0)).collect();
+        self.gammas = self
+            .list
+            .contacts
+            .iter()
+            .map(|c| map.get(&(c.i, c.other)).copied().unwrap_or(0.0))
+            .collect();
     }
 
     /// The contact law.
@@ -215,7 +229,12 @@ impl System {
     }
 
     fn save_gammas(&self) -> Vec<(u32, Other, Real)> {
-        self.list.contacts.iter().zip(&self.gammas).map(|(c, g)| (c.i, c.other, *g)).collect()
+        self.list
+            .contacts
+            .iter()
+            .zip(&self.gammas)
+            .map(|(c, g)| (c.i, c.other, *g))
+            .collect()
     }
 
     /// Stiffness that scales the gamma equations into forces: E* R.
@@ -234,7 +253,12 @@ impl System {
     }
 
     fn positions(&self) -> Vec<Real> {
-        let mut u: Vec<Real> = self.scene.centers.iter().flat_map(|x| [x.x, x.y, x.z]).collect();
+        let mut u: Vec<Real> = self
+            .scene
+            .centers
+            .iter()
+            .flat_map(|x| [x.x, x.y, x.z])
+            .collect();
         if self.nonlocal.is_some() {
             u.extend_from_slice(&self.gammas);
         }
@@ -281,7 +305,11 @@ impl System {
             iterations += outcome.iterations;
             self.set_positions(&u);
             if !outcome.converged() || !self.refresh_contacts() || rebuilds >= 20 {
-                return SolveReport { outcome, iterations, rebuilds };
+                return SolveReport {
+                    outcome,
+                    iterations,
+                    rebuilds,
+                };
             }
             rebuilds += 1;
         }
@@ -304,7 +332,10 @@ impl System {
         let mut r = vec![0.0; u.len()];
         let mut p = EquilibriumProblem::new(self);
         p.evaluate(&u, &mut r, None);
-        r[..3 * self.scene.len()].chunks(3).map(|c| -Vec3::new(c[0], c[1], c[2])).collect()
+        r[..3 * self.scene.len()]
+            .chunks(3)
+            .map(|c| -Vec3::new(c[0], c[1], c[2]))
+            .collect()
     }
 
     /// The closed contacts at the current positions.
@@ -332,7 +363,15 @@ impl System {
                 continue;
             }
             let radius = law.contact_radius(&c.pair, h + gamma).0;
-            out.push(ContactState { i: c.i, other: c.other, overlap: h, gamma, force, radius, normal });
+            out.push(ContactState {
+                i: c.i,
+                other: c.other,
+                overlap: h,
+                gamma,
+                force,
+                radius,
+                normal,
+            });
         }
         out
     }
@@ -354,7 +393,12 @@ impl<'a> EquilibriumProblem<'a> {
             (None, None) => unreachable!("a layout is built with the contacts"),
         };
         let force_floor = sys.config.tolerance.absolute * sys.scene.force_scale();
-        Self { sys, pattern, force_floor, last_clamped: None }
+        Self {
+            sys,
+            pattern,
+            force_floor,
+            last_clamped: None,
+        }
     }
 }
 
@@ -377,7 +421,16 @@ impl Problem for EquilibriumProblem<'_> {
         let (energy, force_sum, closed, gamma_force) = match (&s.layout, &s.nonlocal) {
             (_, Some(nl)) => {
                 let coupling = s.law.nonlocal().expect("per-particle law");
-                let t = nl.evaluate(&s.scene, s.law.as_ref(), coupling, &s.list, s.kappa(), u, r, jac);
+                let t = nl.evaluate(
+                    &s.scene,
+                    s.law.as_ref(),
+                    coupling,
+                    &s.list,
+                    s.kappa(),
+                    u,
+                    r,
+                    jac,
+                );
                 self.last_clamped = t.clamped_particle.map(|p| (t.clamped, p));
                 (None, t.force_sum, t.closed, t.gamma_force_residual)
             }
@@ -391,8 +444,15 @@ impl Problem for EquilibriumProblem<'_> {
             .chunks(3)
             .map(|c| (c[0] * c[0] + c[1] * c[1] + c[2] * c[2]).sqrt())
             .fold(0.0, Real::max);
-        let mean = if closed > 0 { force_sum / closed as Real } else { 0.0 };
+        let mean = if closed > 0 {
+            force_sum / closed as Real
+        } else {
+            0.0
+        };
         let tol = (s.config.tolerance.relative * mean).max(self.force_floor);
-        Evaluation { energy, error: max_imbalance.max(gamma_force) / tol }
+        Evaluation {
+            energy,
+            error: max_imbalance.max(gamma_force) / tol,
+        }
     }
 }

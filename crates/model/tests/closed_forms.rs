@@ -9,24 +9,47 @@ use grainpress_model::{Scene, System, SystemConfig};
 use grainpress_solver::{Backtracking, FaerCholesky, Newton, Problem};
 
 const R: Real = 1.25e-4;
-const MAT: Material = Material { young_modulus: 7e9, poisson_ratio: 0.35 };
+const MAT: Material = Material {
+    young_modulus: 7e9,
+    poisson_ratio: 0.35,
+};
 
 fn scene(centers: Vec<Vec3>, walls: Vec<Wall>) -> Scene {
     let n = centers.len();
-    Scene { centers, radii: vec![R; n], materials: vec![MAT; n], walls }
+    Scene {
+        centers,
+        radii: vec![R; n],
+        materials: vec![MAT; n],
+        walls,
+    }
 }
 
 fn nh_wall() -> Real {
-    hertz_coefficient(&ContactPair { a: Particle { radius: R, material: MAT }, b: Counterpart::Plane })
+    hertz_coefficient(&ContactPair {
+        a: Particle {
+            radius: R,
+            material: MAT,
+        },
+        b: Counterpart::Plane,
+    })
 }
 
 fn nh_pair() -> Real {
-    let p = Particle { radius: R, material: MAT };
-    hertz_coefficient(&ContactPair { a: p, b: Counterpart::Particle(p) })
+    let p = Particle {
+        radius: R,
+        material: MAT,
+    };
+    hertz_coefficient(&ContactPair {
+        a: p,
+        b: Counterpart::Particle(p),
+    })
 }
 
 fn solve(sys: &mut System) -> grainpress_model::SolveReport {
-    let rep = sys.solve(&Newton::<Backtracking>::default(), &mut FaerCholesky::default());
+    let rep = sys.solve(
+        &Newton::<Backtracking>::default(),
+        &mut FaerCholesky::default(),
+    );
     assert!(rep.outcome.converged(), "{:?}", rep.outcome);
     rep
 }
@@ -48,11 +71,19 @@ fn sphere_between_two_plates_follows_hertz() {
             Wall::plane("top", Vec3::new(0.0, 0.0, 2.0 * R - d), -Vec3::z()),
         ];
         // Start off-centre: the solver must bring it back.
-        let mut sys = System::new(scene(vec![Vec3::new(0.0, 0.0, R + 0.3 * d)], walls), Box::new(Hertz), SystemConfig::default());
+        let mut sys = System::new(
+            scene(vec![Vec3::new(0.0, 0.0, R + 0.3 * d)], walls),
+            Box::new(Hertz),
+            SystemConfig::default(),
+        );
         solve(&mut sys);
         let p = wall_force(&sys, "top");
         let expect = nh_wall() * d.powf(1.5);
-        assert!((p - expect).abs() <= 1e-8 * expect, "d/R = {}: {p} vs {expect}", d / R);
+        assert!(
+            (p - expect).abs() <= 1e-8 * expect,
+            "d/R = {}: {p} vs {expect}",
+            d / R
+        );
         assert!((wall_force(&sys, "bottom") - p).abs() <= 1e-8 * p);
     }
 }
@@ -66,7 +97,11 @@ fn two_spheres_stacked_between_plates() {
         Wall::plane("top", Vec3::new(0.0, 0.0, 4.0 * R - total), -Vec3::z()),
     ];
     let centers = vec![Vec3::new(0.0, 0.0, R), Vec3::new(0.0, 0.0, 3.0 * R - total)];
-    let mut sys = System::new(scene(centers, walls), Box::new(Hertz), SystemConfig::default());
+    let mut sys = System::new(
+        scene(centers, walls),
+        Box::new(Hertz),
+        SystemConfig::default(),
+    );
     solve(&mut sys);
     let c = 2.0 * nh_wall().powf(-2.0 / 3.0) + nh_pair().powf(-2.0 / 3.0);
     let expect = (total / c).powf(1.5);
@@ -101,7 +136,11 @@ fn simple_cubic_lattice_under_equal_compression_on_six_walls() {
             }
         }
     }
-    let mut sys = System::new(scene(centers, walls), Box::new(Hertz), SystemConfig::default());
+    let mut sys = System::new(
+        scene(centers, walls),
+        Box::new(Hertz),
+        SystemConfig::default(),
+    );
     let rep = solve(&mut sys);
     // Each line of n spheres: 2 delta = 2 (P/nHw)^(2/3) + (n-1) (P/nHp)^(2/3).
     let c = 2.0 * nh_wall().powf(-2.0 / 3.0) + (n - 1) as Real * nh_pair().powf(-2.0 / 3.0);
@@ -109,7 +148,10 @@ fn simple_cubic_lattice_under_equal_compression_on_six_walls() {
     for w in ["x0", "x1", "y0", "y1", "z0", "z1"] {
         let f = wall_force(&sys, w);
         let expect = (n * n) as Real * p;
-        assert!((f - expect).abs() <= 1e-7 * expect, "wall {w}: {f} vs {expect}");
+        assert!(
+            (f - expect).abs() <= 1e-7 * expect,
+            "wall {w}: {f} vs {expect}"
+        );
     }
     assert!(rep.iterations < 30, "{} iterations", rep.iterations);
 }
@@ -123,8 +165,15 @@ fn assembled_tangent_matches_central_differences() {
         Vec3::new(0.9 * R, 1.6 * R, 1.1 * R),
         Vec3::new(1.0 * R, 0.5 * R, 2.6 * R),
     ];
-    let walls = vec![Wall::plane("bottom", Vec3::zeros(), Vec3::z()), Wall::cylinder_inside("die", 2.85 * R)];
-    let sys = System::new(scene(centers, walls), Box::new(Hertz), SystemConfig::default());
+    let walls = vec![
+        Wall::plane("bottom", Vec3::zeros(), Vec3::z()),
+        Wall::cylinder_inside("die", 2.85 * R),
+    ];
+    let sys = System::new(
+        scene(centers, walls),
+        Box::new(Hertz),
+        SystemConfig::default(),
+    );
     let mut p = sys.problem();
     let u0 = sys.unknowns();
     let n = u0.len();
@@ -145,7 +194,10 @@ fn assembled_tangent_matches_central_differences() {
         for row in col..n {
             let fd = (rp[row] - rm[row]) / (2.0 * eps);
             let an = pat.find(row, col).map_or(0.0, |k| jac[k]);
-            assert!((fd - an).abs() <= 1e-6 * scale, "({row},{col}): fd {fd} vs {an}");
+            assert!(
+                (fd - an).abs() <= 1e-6 * scale,
+                "({row},{col}): fd {fd} vs {an}"
+            );
         }
     }
     let _ = Hertz.name();

@@ -2,7 +2,8 @@
 //! finite differences, equivalence of the two forms, and the Hertz limit.
 
 use grainpress_contact::{
-    ContactLaw, ContactPair, Counterpart, NonlocalCoupling, NonlocalForm, Particle, hertz_coefficient,
+    ContactLaw, ContactPair, Counterpart, NonlocalCoupling, NonlocalForm, Particle,
+    hertz_coefficient,
 };
 use grainpress_core::{Material, Real, Vec3};
 use grainpress_geom::Wall;
@@ -14,19 +15,32 @@ use grainpress_solver::{FaerCholesky, FaerLu, Newton, Problem};
 const R: Real = 1.25e-4;
 
 fn mat(nu: Real) -> Material {
-    Material { young_modulus: 7e9, poisson_ratio: nu }
+    Material {
+        young_modulus: 7e9,
+        poisson_ratio: nu,
+    }
 }
 
 fn wall_force(sys: &System, name: &str) -> Real {
     let w = sys.scene.wall_index(name).unwrap() as u32;
-    sys.contact_states().iter().filter(|c| c.other == Other::Wall(w)).map(|c| c.force).sum()
+    sys.contact_states()
+        .iter()
+        .filter(|c| c.other == Other::Wall(w))
+        .map(|c| c.force)
+        .sum()
 }
 
 /// The scalar closed form of 5.2: P = nH (d + P (k(pi) + s(a/R)) / (E R))^(3/2), a = sqrt(R h).
 fn plates_closed_form(law: &Nonlocal, nu: Real, d: Real) -> Real {
     let m = mat(nu);
-    let p = Particle { radius: R, material: m };
-    let nh = hertz_coefficient(&ContactPair { a: p, b: Counterpart::Plane });
+    let p = Particle {
+        radius: R,
+        material: m,
+    };
+    let nh = hertz_coefficient(&ContactPair {
+        a: p,
+        b: Counterpart::Plane,
+    });
     let k_pi = law.cross(&p, -1.0).value;
     // Fixed point on h: h = d + P(h) (k + s(sqrt(R h)/R)) / (E R); a contraction for
     // these loads (the nonlocal correction is a few per cent of d).
@@ -49,7 +63,12 @@ fn plates(d: Real, nu: Real, law: Box<dyn ContactLaw>) -> System {
         Wall::plane("bottom", Vec3::new(0.0, 0.0, d), Vec3::z()),
         Wall::plane("top", Vec3::new(0.0, 0.0, 2.0 * R - d), -Vec3::z()),
     ];
-    let scene = Scene { centers: vec![Vec3::new(0.0, 0.0, R)], radii: vec![R], materials: vec![mat(nu)], walls };
+    let scene = Scene {
+        centers: vec![Vec3::new(0.0, 0.0, R)],
+        radii: vec![R],
+        materials: vec![mat(nu)],
+        walls,
+    };
     System::new(scene, law, SystemConfig::default())
 }
 
@@ -64,7 +83,10 @@ fn sphere_between_plates_matches_the_closed_form() {
             let p = wall_force(&sys, "top");
             let law = Nonlocal::new(NonlocalForm::SelfTerm, 1.0);
             let expect = plates_closed_form(&law, nu, d);
-            assert!((p - expect).abs() <= 1e-8 * expect, "nu {nu} d/R {d_over_r}: {p} vs {expect}");
+            assert!(
+                (p - expect).abs() <= 1e-8 * expect,
+                "nu {nu} d/R {d_over_r}: {p} vs {expect}"
+            );
         }
     }
 }
@@ -72,10 +94,22 @@ fn sphere_between_plates_matches_the_closed_form() {
 #[test]
 fn nonlocal_plates_are_four_percent_stiffer_than_hertz_at_one_percent() {
     let d = 0.01 * R;
-    let mut nl = plates(d, 0.35, Box::new(Nonlocal::new(NonlocalForm::SelfTerm, 1.0)));
+    let mut nl = plates(
+        d,
+        0.35,
+        Box::new(Nonlocal::new(NonlocalForm::SelfTerm, 1.0)),
+    );
     let mut hz = plates(d, 0.35, Box::new(Hertz));
-    assert!(nl.solve(&Newton::default(), &mut FaerLu::default()).outcome.converged());
-    assert!(hz.solve(&Newton::default(), &mut FaerCholesky::default()).outcome.converged());
+    assert!(
+        nl.solve(&Newton::default(), &mut FaerLu::default())
+            .outcome
+            .converged()
+    );
+    assert!(
+        hz.solve(&Newton::default(), &mut FaerCholesky::default())
+            .outcome
+            .converged()
+    );
     let excess = wall_force(&nl, "top") / wall_force(&hz, "top") - 1.0;
     assert!((excess - 0.040).abs() <= 0.005, "excess {excess}");
 }
@@ -94,8 +128,20 @@ fn cluster(law: Box<dyn ContactLaw>, lid: Real) -> System {
         Wall::plane("lid", Vec3::new(0.0, 0.0, lid), -Vec3::z()),
     ];
     let materials = vec![mat(0.35), mat(0.45), mat(0.35), mat(0.4)];
-    let scene = Scene { centers, radii: vec![R, 1.1 * R, 0.9 * R, R], materials, walls };
-    System::new(scene, law, SystemConfig { neighbour_margin: 0.5, ..Default::default() })
+    let scene = Scene {
+        centers,
+        radii: vec![R, 1.1 * R, 0.9 * R, R],
+        materials,
+        walls,
+    };
+    System::new(
+        scene,
+        law,
+        SystemConfig {
+            neighbour_margin: 0.5,
+            ..Default::default()
+        },
+    )
 }
 
 fn check_tangent(sys: &System) {
@@ -122,7 +168,10 @@ fn check_tangent(sys: &System) {
         for row in 0..n {
             let fd = (rp[row] - rm[row]) / (2.0 * eps);
             let an = pat.find(row, col).map_or(0.0, |k| jac[k]);
-            assert!((fd - an).abs() <= 1e-6 * scale, "({row},{col}): fd {fd} vs analytic {an}");
+            assert!(
+                (fd - an).abs() <= 1e-6 * scale,
+                "({row},{col}): fd {fd} vs analytic {an}"
+            );
         }
     }
 }
@@ -163,8 +212,20 @@ fn boxed(law: Box<dyn ContactLaw>) -> System {
             }
         }
     }
-    let scene = Scene { centers, radii: vec![R; 8], materials, walls };
-    System::new(scene, law, SystemConfig { neighbour_margin: 0.5, ..Default::default() })
+    let scene = Scene {
+        centers,
+        radii: vec![R; 8],
+        materials,
+        walls,
+    };
+    System::new(
+        scene,
+        law,
+        SystemConfig {
+            neighbour_margin: 0.5,
+            ..Default::default()
+        },
+    )
 }
 
 #[test]
@@ -189,8 +250,16 @@ fn both_forms_reach_the_same_equilibrium() {
 fn zero_scale_reproduces_hertz() {
     let mut a = boxed(Box::new(Nonlocal::new(NonlocalForm::SelfTerm, 0.0)));
     let mut b = boxed(Box::new(Hertz));
-    assert!(a.solve(&Newton::default(), &mut FaerLu::default()).outcome.converged());
-    assert!(b.solve(&Newton::default(), &mut FaerCholesky::default()).outcome.converged());
+    assert!(
+        a.solve(&Newton::default(), &mut FaerLu::default())
+            .outcome
+            .converged()
+    );
+    assert!(
+        b.solve(&Newton::default(), &mut FaerCholesky::default())
+            .outcome
+            .converged()
+    );
     let (fa, fb) = (wall_force(&a, "lid"), wall_force(&b, "lid"));
     assert!(fb > 0.0);
     assert!((fa - fb).abs() <= 1e-10 * fb, "{fa} vs {fb}");

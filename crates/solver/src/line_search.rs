@@ -45,7 +45,11 @@ pub struct Backtracking {
 
 impl Default for Backtracking {
     fn default() -> Self {
-        Self { c1: 1e-4, shrink: 0.5, max_trials: 12 }
+        Self {
+            c1: 1e-4,
+            shrink: 0.5,
+            max_trials: 12,
+        }
     }
 }
 
@@ -59,8 +63,8 @@ impl LineSearch for Backtracking {
         let mut alpha = 1.0;
         for k in 0..self.max_trials {
             if let Some(t) = trial(alpha) {
-                let armijo = t.merit <= start.merit + self.c1 * alpha * slope.min(0.0)
-                    && slope < 0.0;
+                let armijo =
+                    t.merit <= start.merit + self.c1 * alpha * slope.min(0.0) && slope < 0.0;
                 let residual = t.residual_norm <= (1.0 - self.c1 * alpha) * start.residual_norm;
                 if armijo || residual {
                     return Ok((alpha, k));
@@ -80,8 +84,16 @@ mod tests {
     fn backtracking_halves_until_armijo() {
         // merit(alpha) = (alpha - 0.3)^2 from 0.09, slope -0.6.
         let ls = Backtracking::default();
-        let start = Trial { merit: 0.09, residual_norm: 1.0 };
-        let mut f = |a: Real| Some(Trial { merit: (a - 0.3) * (a - 0.3), residual_norm: 1.0 });
+        let start = Trial {
+            merit: 0.09,
+            residual_norm: 1.0,
+        };
+        let mut f = |a: Real| {
+            Some(Trial {
+                merit: (a - 0.3) * (a - 0.3),
+                residual_norm: 1.0,
+            })
+        };
         let (alpha, rejected) = ls.search(start, -0.6, &mut f).unwrap();
         assert_eq!((alpha, rejected), (0.5, 1));
         let mut never = |_a: Real| None;

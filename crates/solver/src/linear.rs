@@ -99,7 +99,11 @@ impl LinearSolver for FaerCholesky {
     }
 
     fn analyze(&mut self, pattern: &Arc<CscPattern>) -> Result<(), LinearError> {
-        if self.pattern.as_ref().is_some_and(|p| Arc::ptr_eq(p, pattern)) {
+        if self
+            .pattern
+            .as_ref()
+            .is_some_and(|p| Arc::ptr_eq(p, pattern))
+        {
             return Ok(());
         }
         let t = Instant::now();
@@ -139,7 +143,10 @@ impl LinearSolver for FaerCholesky {
     }
 
     fn solve(&mut self, rhs: &mut [Real]) -> Result<(), LinearError> {
-        let f = self.numeric.as_ref().ok_or(LinearError::Usage("solve before factor"))?;
+        let f = self
+            .numeric
+            .as_ref()
+            .ok_or(LinearError::Usage("solve before factor"))?;
         let t = Instant::now();
         let n = rhs.len();
         f.solve_in_place_with_conj(Conj::No, MatMut::from_column_major_slice_mut(rhs, n, 1));
@@ -168,7 +175,11 @@ impl LinearSolver for FaerLu {
     }
 
     fn analyze(&mut self, pattern: &Arc<CscPattern>) -> Result<(), LinearError> {
-        if self.pattern.as_ref().is_some_and(|p| Arc::ptr_eq(p, pattern)) {
+        if self
+            .pattern
+            .as_ref()
+            .is_some_and(|p| Arc::ptr_eq(p, pattern))
+        {
             return Ok(());
         }
         let t = Instant::now();
@@ -208,13 +219,20 @@ impl LinearSolver for FaerLu {
     }
 
     fn solve(&mut self, rhs: &mut [Real]) -> Result<(), LinearError> {
-        let f = self.numeric.as_ref().ok_or(LinearError::Usage("solve before factor"))?;
+        let f = self
+            .numeric
+            .as_ref()
+            .ok_or(LinearError::Usage("solve before factor"))?;
         let t = Instant::now();
         let n = rhs.len();
         f.solve_in_place_with_conj(Conj::No, MatMut::from_column_major_slice_mut(rhs, n, 1));
         self.counters.solves += 1;
         self.counters.solve_s += t.elapsed().as_secs_f64();
-        if rhs.iter().all(|v| v.is_finite()) { Ok(()) } else { Err(LinearError::Singular) }
+        if rhs.iter().all(|v| v.is_finite()) {
+            Ok(())
+        } else {
+            Err(LinearError::Singular)
+        }
     }
 
     fn counters(&self) -> &LinearCounters {
@@ -237,7 +255,10 @@ mod tests {
                 }
             }
         }
-        (CscPattern::from_entries(n, e.iter().map(|&(r, c, _)| (r, c)).collect()), e)
+        (
+            CscPattern::from_entries(n, e.iter().map(|&(r, c, _)| (r, c)).collect()),
+            e,
+        )
     }
 
     fn values(p: &CscPattern, e: &[(usize, usize, Real)]) -> Vec<Real> {
@@ -256,14 +277,21 @@ mod tests {
             let x: Vec<Real> = (0..50).map(|i| (i as Real * 0.37).sin()).collect();
             let mut b = vec![0.0; 50];
             p.matvec(&v, &x, &mut b, lower);
-            let mut solver: Box<dyn LinearSolver> =
-                if lower { Box::new(FaerCholesky::default()) } else { Box::new(FaerLu::default()) };
+            let mut solver: Box<dyn LinearSolver> = if lower {
+                Box::new(FaerCholesky::default())
+            } else {
+                Box::new(FaerLu::default())
+            };
             for _ in 0..2 {
                 solver.analyze(&p).unwrap();
                 solver.factor(&v).unwrap();
                 let mut y = b.clone();
                 solver.solve(&mut y).unwrap();
-                let err = x.iter().zip(&y).map(|(a, b)| (a - b).abs()).fold(0.0, Real::max);
+                let err = x
+                    .iter()
+                    .zip(&y)
+                    .map(|(a, b)| (a - b).abs())
+                    .fold(0.0, Real::max);
                 assert!(err < 1e-12, "{err}");
             }
             assert_eq!(solver.counters().symbolic, 1);

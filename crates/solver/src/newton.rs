@@ -36,8 +36,12 @@ pub trait Problem {
     /// The Jacobian's sparsity pattern. The same `Arc` is returned while it is unchanged.
     fn pattern(&self) -> Arc<CscPattern>;
     /// Writes the residual at `u` and, if requested, the Jacobian values (for `pattern()`).
-    fn evaluate(&mut self, u: &[Real], residual: &mut [Real], jacobian: Option<&mut [Real]>)
-    -> Evaluation;
+    fn evaluate(
+        &mut self,
+        u: &[Real],
+        residual: &mut [Real],
+        jacobian: Option<&mut [Real]>,
+    ) -> Evaluation;
 }
 
 /// Levenberg-Marquardt damping schedule.
@@ -60,7 +64,14 @@ pub struct Damping {
 
 impl Default for Damping {
     fn default() -> Self {
-        Self { initial: 1e-6, min: 1e-10, max: 1e8, increase: 10.0, decrease: 10.0, diagonal_floor: 1e-4 }
+        Self {
+            initial: 1e-6,
+            min: 1e-10,
+            max: 1e8,
+            increase: 10.0,
+            decrease: 10.0,
+            diagonal_floor: 1e-4,
+        }
     }
 }
 
@@ -78,7 +89,11 @@ pub struct NewtonConfig {
 
 impl Default for NewtonConfig {
     fn default() -> Self {
-        Self { max_iterations: 200, damping: Damping::default(), stagnation_window: 40 }
+        Self {
+            max_iterations: 200,
+            damping: Damping::default(),
+            stagnation_window: 40,
+        }
     }
 }
 
@@ -176,7 +191,10 @@ fn dot(a: &[Real], b: &[Real]) -> Real {
 impl<L: LineSearch> Newton<L> {
     /// Creates a solver.
     pub fn new(config: NewtonConfig, line_search: L) -> Self {
-        Self { config, line_search }
+        Self {
+            config,
+            line_search,
+        }
     }
 
     /// Solves `problem` starting from `u`, which holds the last accepted iterate on return.
@@ -290,7 +308,10 @@ impl<L: LineSearch> Newton<L> {
                     })
                 };
                 let res = self.line_search.search(
-                    Trial { merit: merit0, residual_norm: rnorm0 },
+                    Trial {
+                        merit: merit0,
+                        residual_norm: rnorm0,
+                    },
                     slope,
                     &mut trial,
                 );
@@ -353,7 +374,12 @@ mod tests {
             let n = c.len();
             let mut e: Vec<_> = (0..n).map(|i| (i, i)).collect();
             e.extend((0..n - 1).map(|i| (i + 1, i)));
-            Self { c, b, k, pattern: CscPattern::from_entries(n, e) }
+            Self {
+                c,
+                b,
+                k,
+                pattern: CscPattern::from_entries(n, e),
+            }
         }
     }
 
@@ -393,7 +419,10 @@ mod tests {
                 }
             }
             let err = r.iter().fold(0.0, |m: Real, x| m.max(x.abs())) / 1e-12;
-            Evaluation { energy: Some(energy), error: err }
+            Evaluation {
+                energy: Some(energy),
+                error: err,
+            }
         }
     }
 
@@ -402,7 +431,8 @@ mod tests {
         let n = 20;
         let mut p = Chain::new(vec![1.0; n], (0..n).map(|i| i as Real).collect(), 2.0);
         let mut u = vec![0.0; n];
-        let out = Newton::<Backtracking>::default().solve(&mut p, &mut FaerCholesky::default(), &mut u);
+        let out =
+            Newton::<Backtracking>::default().solve(&mut p, &mut FaerCholesky::default(), &mut u);
         assert!(out.converged(), "{out:?}");
         assert!(out.iterations < 15, "{}", out.iterations);
         // Quadratic convergence: the last error is far below the square root of the one before.
@@ -421,7 +451,8 @@ mod tests {
         let mut u = vec![0.0; n];
         let mut r = vec![0.0; n];
         p.evaluate(&u, &mut r, None);
-        let out = Newton::<Backtracking>::default().solve(&mut p, &mut FaerCholesky::default(), &mut u);
+        let out =
+            Newton::<Backtracking>::default().solve(&mut p, &mut FaerCholesky::default(), &mut u);
         assert!(out.converged(), "{out:?}");
         p.evaluate(&u, &mut r, None);
         assert!(r.iter().all(|x| x.abs() <= 1e-12));
@@ -452,13 +483,19 @@ mod tests {
                 j[p.find(1, 0).unwrap()] = -2.0 * u[0] + 0.5;
                 j[p.find(1, 1).unwrap()] = 1.0;
             }
-            Evaluation { energy: None, error: r[0].abs().max(r[1].abs()) / 1e-13 }
+            Evaluation {
+                energy: None,
+                error: r[0].abs().max(r[1].abs()) / 1e-13,
+            }
         }
     }
 
     #[test]
     fn solves_a_nonsymmetric_system_with_lu() {
-        let mut p = NonSym(CscPattern::from_entries(2, vec![(0, 0), (0, 1), (1, 0), (1, 1)]));
+        let mut p = NonSym(CscPattern::from_entries(
+            2,
+            vec![(0, 0), (0, 1), (1, 0), (1, 1)],
+        ));
         let mut u = vec![3.0, -1.0];
         let out = Newton::<Backtracking>::default().solve(&mut p, &mut FaerLu::default(), &mut u);
         assert!(out.converged(), "{out:?}");
@@ -470,8 +507,15 @@ mod tests {
         let n = 5;
         let mut p = Chain::new(vec![1.0; n], vec![100.0; n], 1.0);
         let mut u = vec![0.0; n];
-        let cfg = NewtonConfig { max_iterations: 2, ..Default::default() };
-        let out = Newton::new(cfg, Backtracking::default()).solve(&mut p, &mut FaerCholesky::default(), &mut u);
+        let cfg = NewtonConfig {
+            max_iterations: 2,
+            ..Default::default()
+        };
+        let out = Newton::new(cfg, Backtracking::default()).solve(
+            &mut p,
+            &mut FaerCholesky::default(),
+            &mut u,
+        );
         assert_eq!(out.status, Status::MaxIterations);
         assert_eq!(out.iterations, 2);
         assert_eq!(out.errors.len(), 3);

@@ -22,7 +22,10 @@ impl CscPattern {
     /// # Panics
     /// If an entry lies outside the matrix (a bug in the caller, not a user error).
     pub fn from_entries(n: usize, mut entries: Vec<(usize, usize)>) -> Arc<Self> {
-        assert!(entries.iter().all(|&(r, c)| r < n && c < n), "pattern entry out of range");
+        assert!(
+            entries.iter().all(|&(r, c)| r < n && c < n),
+            "pattern entry out of range"
+        );
         entries.sort_unstable_by_key(|&(r, c)| (c, r));
         entries.dedup();
         let mut col_ptr = vec![0usize; n + 1];
@@ -33,7 +36,11 @@ impl CscPattern {
             col_ptr[c + 1] += col_ptr[c];
         }
         let row_idx = entries.into_iter().map(|(r, _)| r).collect();
-        Arc::new(Self { n, col_ptr, row_idx })
+        Arc::new(Self {
+            n,
+            col_ptr,
+            row_idx,
+        })
     }
 
     /// Matrix dimension.
@@ -59,7 +66,10 @@ impl CscPattern {
     /// Position of entry `(row, col)` in the value array, if stored.
     pub fn find(&self, row: usize, col: usize) -> Option<usize> {
         let (lo, hi) = (self.col_ptr[col], self.col_ptr[col + 1]);
-        self.row_idx[lo..hi].binary_search(&row).ok().map(|k| lo + k)
+        self.row_idx[lo..hi]
+            .binary_search(&row)
+            .ok()
+            .map(|k| lo + k)
     }
 
     /// Positions of the diagonal entries (`None` where a diagonal entry is not stored).
@@ -94,7 +104,13 @@ mod tests {
         let p = CscPattern::from_entries(3, vec![(0, 0), (1, 0), (1, 1), (2, 1), (2, 2), (1, 0)]);
         assert_eq!(p.nnz(), 5);
         let mut v = vec![0.0; 5];
-        for (r, c, a) in [(0, 0, 4.0), (1, 0, 1.0), (1, 1, 3.0), (2, 1, 2.0), (2, 2, 5.0)] {
+        for (r, c, a) in [
+            (0, 0, 4.0),
+            (1, 0, 1.0),
+            (1, 1, 3.0),
+            (2, 1, 2.0),
+            (2, 2, 5.0),
+        ] {
             v[p.find(r, c).unwrap()] = a;
         }
         assert_eq!(p.find(0, 2), None);

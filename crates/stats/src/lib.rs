@@ -28,8 +28,15 @@ pub struct Coordination {
 /// Mechanical coordination (physics.md 6). A contact is loaded when its force exceeds
 /// `force_threshold`; a rattler has fewer than 4 loaded contacts (walls included), removed
 /// iteratively: removing a rattler unloads its contacts for its neighbours.
-pub fn coordination(n_particles: usize, contacts: &[ContactState], force_threshold: Real) -> Coordination {
-    let loaded: Vec<&ContactState> = contacts.iter().filter(|c| c.force > force_threshold).collect();
+pub fn coordination(
+    n_particles: usize,
+    contacts: &[ContactState],
+    force_threshold: Real,
+) -> Coordination {
+    let loaded: Vec<&ContactState> = contacts
+        .iter()
+        .filter(|c| c.force > force_threshold)
+        .collect();
     let mut degree = vec![0usize; n_particles];
     let mut n_pp = 0;
     let mut n_wall = 0;
@@ -78,9 +85,21 @@ pub fn coordination(n_particles: usize, contacts: &[ContactState], force_thresho
         .count();
     let n_kept = n_particles - n_rattlers;
     Coordination {
-        z_mech: if n_particles > 0 { 2.0 * n_pp as Real / n_particles as Real } else { 0.0 },
-        z_nonrattler: if n_kept > 0 { 2.0 * kept_pp as Real / n_kept as Real } else { 0.0 },
-        rattler_fraction: if n_particles > 0 { n_rattlers as Real / n_particles as Real } else { 0.0 },
+        z_mech: if n_particles > 0 {
+            2.0 * n_pp as Real / n_particles as Real
+        } else {
+            0.0
+        },
+        z_nonrattler: if n_kept > 0 {
+            2.0 * kept_pp as Real / n_kept as Real
+        } else {
+            0.0
+        },
+        rattler_fraction: if n_particles > 0 {
+            n_rattlers as Real / n_particles as Real
+        } else {
+            0.0
+        },
         n_contacts_pp: n_pp,
         n_contacts_wall: n_wall,
     }
@@ -98,9 +117,18 @@ pub struct WallLoad {
 }
 
 /// Loads per wall, in the order of `wall_names`.
-pub fn wall_loads(wall_names: &[&str], contacts: &[ContactState], force_threshold: Real) -> Vec<WallLoad> {
-    let mut out: Vec<WallLoad> =
-        wall_names.iter().map(|n| WallLoad { name: n.to_string(), ..Default::default() }).collect();
+pub fn wall_loads(
+    wall_names: &[&str],
+    contacts: &[ContactState],
+    force_threshold: Real,
+) -> Vec<WallLoad> {
+    let mut out: Vec<WallLoad> = wall_names
+        .iter()
+        .map(|n| WallLoad {
+            name: n.to_string(),
+            ..Default::default()
+        })
+        .collect();
     for c in contacts {
         if let Other::Wall(w) = c.other {
             let l = &mut out[w as usize];
@@ -137,7 +165,12 @@ pub struct Distribution {
 /// Normalised distribution of `samples` with bins of `bin_width` (in units of the mean).
 pub fn distribution(name: &str, samples: &[Real], bin_width: Real) -> Distribution {
     let n = samples.len();
-    let mut d = Distribution { name: name.to_string(), count: n, bin_width, ..Default::default() };
+    let mut d = Distribution {
+        name: name.to_string(),
+        count: n,
+        bin_width,
+        ..Default::default()
+    };
     if n == 0 {
         return d;
     }
@@ -161,7 +194,10 @@ pub fn distribution(name: &str, samples: &[Real], bin_width: Real) -> Distributi
     for x in &f {
         counts[((x / bin_width) as usize).min(nbins - 1)] += 1;
     }
-    d.density = counts.iter().map(|&c| c as Real / (n as Real * bin_width)).collect();
+    d.density = counts
+        .iter()
+        .map(|&c| c as Real / (n as Real * bin_width))
+        .collect();
     d
 }
 
@@ -177,16 +213,34 @@ pub fn contact_distributions(
     let loaded = || contacts.iter().filter(|c| c.force > force_threshold);
     let pp = || loaded().filter(|c| matches!(c.other, Other::Particle(_)));
     let pw = || loaded().filter(|c| matches!(c.other, Other::Wall(_)));
-    let mut out = vec![distribution("force_pp", &pp().map(|c| c.force).collect::<Vec<_>>(), bin_width)];
+    let mut out = vec![distribution(
+        "force_pp",
+        &pp().map(|c| c.force).collect::<Vec<_>>(),
+        bin_width,
+    )];
     for (w, name) in wall_names.iter().enumerate() {
-        let f: Vec<Real> =
-            pw().filter(|c| c.other == Other::Wall(w as u32)).map(|c| c.force).collect();
+        let f: Vec<Real> = pw()
+            .filter(|c| c.other == Other::Wall(w as u32))
+            .map(|c| c.force)
+            .collect();
         out.push(distribution(&format!("force_wall_{name}"), &f, bin_width));
     }
-    out.push(distribution("force_wall", &pw().map(|c| c.force).collect::<Vec<_>>(), bin_width));
+    out.push(distribution(
+        "force_wall",
+        &pw().map(|c| c.force).collect::<Vec<_>>(),
+        bin_width,
+    ));
     let a = |c: &ContactState| c.radius / radii[c.i as usize];
-    out.push(distribution("radius_pp", &pp().map(a).collect::<Vec<_>>(), bin_width));
-    out.push(distribution("radius_wall", &pw().map(a).collect::<Vec<_>>(), bin_width));
+    out.push(distribution(
+        "radius_pp",
+        &pp().map(a).collect::<Vec<_>>(),
+        bin_width,
+    ));
+    out.push(distribution(
+        "radius_wall",
+        &pw().map(a).collect::<Vec<_>>(),
+        bin_width,
+    ));
     out
 }
 
@@ -196,7 +250,15 @@ mod tests {
     use grainpress_core::Vec3;
 
     fn pp(i: u32, j: u32, f: Real) -> ContactState {
-        ContactState { i, other: Other::Particle(j), overlap: 0.0, gamma: 0.0, force: f, radius: 0.0, normal: Vec3::z() }
+        ContactState {
+            i,
+            other: Other::Particle(j),
+            overlap: 0.0,
+            gamma: 0.0,
+            force: f,
+            radius: 0.0,
+            normal: Vec3::z(),
+        }
     }
 
     #[test]
