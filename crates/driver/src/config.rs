@@ -17,7 +17,7 @@ use anyhow::{Context, Result, bail};
 use grainpress_contact::LawSpec;
 use grainpress_core::{Material, Real};
 use grainpress_loading::die::DieCompaction;
-use grainpress_model::{SystemConfig, Tolerance};
+use grainpress_model::{SystemConfig, Tangent, Tolerance};
 use grainpress_packing::DepositionConfig;
 use grainpress_solver::{Backtracking, Damping, Newton, NewtonConfig};
 use serde::{Deserialize, Serialize};
@@ -98,6 +98,8 @@ pub struct SolverSection {
     pub line_search: Backtracking,
     /// Linear solver.
     pub linear: LinearKind,
+    /// Jacobian Newton factorises (pairwise laws): "material" or "exact".
+    pub tangent: Tangent,
 }
 
 impl Default for SolverSection {
@@ -111,6 +113,7 @@ impl Default for SolverSection {
             damping: n.damping,
             line_search: Backtracking::default(),
             linear: LinearKind::Auto,
+            tangent: s.tangent,
         }
     }
 }
@@ -121,6 +124,7 @@ impl SolverSection {
         SystemConfig {
             tolerance: self.tolerance,
             neighbour_margin: self.neighbour_margin,
+            tangent: self.tangent,
         }
     }
 

@@ -102,6 +102,7 @@ fn init_logging(verbose: u8, log_file: Option<&Path>) -> Result<()> {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    faer::set_global_parallelism(faer::Par::Seq);
     match real_main(cli) {
         Ok(code) => code,
         Err(e) => {

@@ -11,7 +11,7 @@ use grainpress_core::{Real, Vec3};
 use grainpress_loading::LoadingError;
 use grainpress_loading::die::{self, DieSummary, StepRecord, WALL_NAMES};
 use grainpress_model::{Scene, System};
-use grainpress_solver::{FaerCholesky, FaerLu, LinearCounters, LinearSolver};
+use grainpress_solver::{FaerCholesky, FaerLu, LinearCounters, LinearSolver, Pruned};
 use grainpress_stats::{Distribution, contact_distributions, coordination, wall_loads};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
@@ -168,8 +168,8 @@ pub fn run(
     let mut system = System::new(scene, law, cfg.solver.system());
     // Leave out what the scene does not need: Cholesky for symmetric (pairwise) systems.
     let mut linear: Box<dyn LinearSolver> = match (coupling, cfg.solver.linear) {
-        (Coupling::Pairwise, LinearKind::Auto) => Box::new(FaerCholesky::default()),
-        _ => Box::new(FaerLu::default()),
+        (Coupling::Pairwise, LinearKind::Auto) => Box::new(Pruned::new(FaerCholesky::default())),
+        _ => Box::new(Pruned::new(FaerLu::default())),
     };
     let newton = cfg.solver.newton();
     let force_floor = cfg.solver.tolerance.absolute * system.scene.force_scale();

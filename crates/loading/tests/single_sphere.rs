@@ -17,6 +17,7 @@ fn cfg() -> SystemConfig {
     SystemConfig {
         neighbour_margin: 0.5,
         tolerance,
+        ..Default::default()
     }
 }
 

@@ -119,6 +119,24 @@ impl ContactList {
         (2.0 * dx).max(dx + dw) > 0.9 * self.margin
     }
 
+    /// True when, with the walls where they were at `build`, particles at the flattened
+    /// positions `u` (x0, y0, z0, x1, ...) may miss a contact (the criterion of
+    /// [`ContactList::is_stale`]).
+    pub fn is_stale_at(&self, u: &[Real]) -> bool {
+        let dx = self
+            .ref_centers
+            .iter()
+            .zip(u.chunks_exact(3))
+            .map(|(a, b)| (a - Vec3::new(b[0], b[1], b[2])).norm())
+            .fold(0.0, Real::max);
+        2.0 * dx > 0.9 * self.margin
+    }
+
+    /// The margin the candidates were found with, metres.
+    pub fn margin(&self) -> Real {
+        self.margin
+    }
+
     /// Number of candidates.
     pub fn len(&self) -> usize {
         self.contacts.len()

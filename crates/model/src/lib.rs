@@ -17,5 +17,5 @@ pub mod system;
 pub use contacts::{Contact, ContactList, Other};
 pub use scene::Scene;
 pub use system::{
-    ContactState, SolveReport, State, System, SystemConfig, SystemCounters, Tolerance,
+    ContactState, SolveReport, State, System, SystemConfig, SystemCounters, Tangent, Tolerance,
 };

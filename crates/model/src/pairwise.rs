@@ -20,6 +20,7 @@ use grainpress_solver::CscPattern;
 
 use crate::contacts::{ContactList, Other};
 use crate::scene::Scene;
+use crate::system::Tangent;
 
 /// Lower-triangle slots of the symmetric Jacobian, per particle and per pair candidate.
 #[derive(Debug, Clone)]
@@ -92,6 +93,10 @@ pub(crate) fn pair_tangent(n: &Vec3, r: Real, p: Real, k: Real) -> Mat3 {
     nn * k - (Mat3::identity() - nn) * (p / r)
 }
 
+fn material_tangent(n: &Vec3, k: Real) -> Mat3 {
+    n * n.transpose() * k
+}
+
 /// Totals of one evaluation.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct Totals {
@@ -109,6 +114,7 @@ pub fn evaluate(
     law: &dyn ContactLaw,
     list: &ContactList,
     layout: &PairwiseLayout,
+    tangent: Tangent,
     u: &[Real],
     r: &mut [Real],
     mut jac: Option<&mut [Real]>,
@@ -144,7 +150,10 @@ pub fn evaluate(
                     r[3 * j + a] += nf.force * n[a];
                 }
                 if let Some(jm) = jac.as_deref_mut() {
-                    let k = pair_tangent(&n, dist, nf.force, nf.stiffness);
+                    let k = match tangent {
+                        Tangent::Exact | Tangent::Auto => pair_tangent(&n, dist, nf.force, nf.stiffness),
+                        Tangent::Material => material_tangent(&n, nf.stiffness),
+                    };
                     add_lower(jm, &layout.diag[i], &k);
                     add_lower(jm, &layout.diag[j], &k);
                     for (s, v) in layout.off[ci].iter().zip(k.transpose().iter()) {
@@ -167,8 +176,13 @@ pub fn evaluate(
                     r[3 * i + a] -= nf.force * nu[a];
                 }
                 if let Some(jm) = jac.as_deref_mut() {
-                    let k =
-                        nu * nu.transpose() * nf.stiffness - wall.distance_hessian(&xi) * nf.force;
+                    let k = match tangent {
+                        Tangent::Exact | Tangent::Auto => {
+                            nu * nu.transpose() * nf.stiffness
+                                - wall.distance_hessian(&xi) * nf.force
+                        }
+                        Tangent::Material => material_tangent(&nu, nf.stiffness),
+                    };
                     add_lower(jm, &layout.diag[i], &k);
                 }
             }

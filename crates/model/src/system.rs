@@ -8,7 +8,7 @@ use grainpress_contact::{ContactLaw, Coupling};
 use grainpress_core::{Real, Vec3};
 use grainpress_geom::NeighbourSearch;
 use grainpress_solver::{
-    CscPattern, Evaluation, LinearSolver, Newton, Outcome, PhaseTimes, Problem,
+    CscPattern, Evaluation, LinearSolver, Newton, Outcome, PhaseTimes, Problem, Status,
 };
 use serde::{Deserialize, Serialize};
 
@@ -37,6 +37,24 @@ impl Default for Tolerance {
     }
 }
 
+/// Which Jacobian the Newton iteration factorises (pairwise laws).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Tangent {
+    /// The exact Hessian of the energy, including the geometric (initial-stress) terms
+    /// -(P/r)(I - n n^T), which make it indefinite once contacts carry load.
+    Exact,
+    /// The material part only, sum k n n^T: positive semi-definite, so the damped matrix is
+    /// always positive definite and Cholesky never fails; but the dropped terms matter in the
+    /// soft modes of a bed near jamming, where it converges only linearly.
+    Material,
+    /// The exact Hessian, falling back to the material part for an iteration where the exact
+    /// one is indefinite (away from a stable equilibrium): robust far from the solution,
+    /// quadratic near it.
+    #[default]
+    Auto,
+}
+
 /// Settings of the system that do not belong to the law.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -45,6 +63,8 @@ pub struct SystemConfig {
     pub tolerance: Tolerance,
     /// Neighbour-list margin (gap below which a pair is a candidate), in mean radii.
     pub neighbour_margin: Real,
+    /// Jacobian used by Newton for pairwise laws.
+    pub tangent: Tangent,
 }
 
 impl Default for SystemConfig {
@@ -52,6 +72,7 @@ impl Default for SystemConfig {
         Self {
             tolerance: Tolerance::default(),
             neighbour_margin: 0.15,
+            tangent: Tangent::default(),
         }
     }
 }
@@ -304,7 +325,11 @@ impl System {
             self.counters.newton.accumulate(&outcome.times);
             iterations += outcome.iterations;
             self.set_positions(&u);
-            if !outcome.converged() || !self.refresh_contacts() || rebuilds >= 20 {
+            // Resume after a rebuild while the iterations spent stay within one solve's budget.
+            let resumable = outcome.converged()
+                || (outcome.status == Status::Outdated
+                    && iterations < newton.config.max_iterations);
+            if !resumable || !self.refresh_contacts() || rebuilds >= MAX_REBUILDS {
                 return SolveReport {
                     outcome,
                     iterations,
@@ -377,6 +402,15 @@ impl System {
     }
 }
 
+/// Neighbour-list rebuilds within one solve before it gives up.
+const MAX_REBUILDS: usize = 200;
+
+/// Largest particle displacement per Newton step, as a fraction of the neighbour margin:
+/// a trust region that keeps a floppy particle from jumping past neighbours the list has
+/// not seen. Well below the 45 % of the margin at which the list goes stale, so that a solve
+/// takes a few limited steps before it has to rebuild.
+const STEP_LIMIT_OF_MARGIN: Real = 0.4;
+
 /// The equilibrium problem, as the solver sees it.
 struct EquilibriumProblem<'a> {
     sys: &'a System,
@@ -415,6 +449,45 @@ impl Problem for EquilibriumProblem<'_> {
         self.pattern.clone()
     }
 
+    fn step_limit(&self, _u: &[Real], du: &[Real]) -> Real {
+        let n3 = 3 * self.sys.scene.len();
+        let largest = du[..n3]
+            .chunks_exact(3)
+            .map(|d| (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt())
+            .fold(0.0, Real::max);
+        let allowed = STEP_LIMIT_OF_MARGIN * self.sys.list.margin();
+        if largest > 0.0 {
+            allowed / largest
+        } else {
+            Real::INFINITY
+        }
+    }
+
+    fn convexify(&mut self, u: &[Real], jacobian: &mut [Real]) -> bool {
+        let s = self.sys;
+        match (&s.layout, &s.nonlocal, s.config.tangent) {
+            (Some(layout), None, Tangent::Auto) => {
+                let mut r = vec![0.0; u.len()];
+                pairwise::evaluate(
+                    &s.scene,
+                    s.law.as_ref(),
+                    &s.list,
+                    layout,
+                    Tangent::Material,
+                    u,
+                    &mut r,
+                    Some(jacobian),
+                );
+                true
+            }
+            _ => false,
+        }
+    }
+
+    fn outdated(&self, u: &[Real]) -> bool {
+        self.sys.list.is_stale_at(&u[..3 * self.sys.scene.len()])
+    }
+
     fn evaluate(&mut self, u: &[Real], r: &mut [Real], jac: Option<&mut [Real]>) -> Evaluation {
         let s = self.sys;
         let n3 = 3 * s.scene.len();
@@ -435,7 +508,16 @@ impl Problem for EquilibriumProblem<'_> {
                 (None, t.force_sum, t.closed, t.gamma_force_residual)
             }
             (Some(layout), None) => {
-                let t = pairwise::evaluate(&s.scene, s.law.as_ref(), &s.list, layout, u, r, jac);
+                let t = pairwise::evaluate(
+                    &s.scene,
+                    s.law.as_ref(),
+                    &s.list,
+                    layout,
+                    s.config.tangent,
+                    u,
+                    r,
+                    jac,
+                );
                 (t.energy, t.force_sum, t.closed, 0.0)
             }
             (None, None) => unreachable!("a layout is built with the contacts"),

@@ -14,6 +14,6 @@ pub mod newton;
 pub mod sparse;
 
 pub use line_search::{Backtracking, LineSearch, Trial};
-pub use linear::{FaerCholesky, FaerLu, LinearCounters, LinearError, LinearSolver};
+pub use linear::{FaerCholesky, FaerLu, LinearCounters, LinearError, LinearSolver, Pruned};
 pub use newton::{Damping, Evaluation, Newton, NewtonConfig, Outcome, PhaseTimes, Problem, Status};
 pub use sparse::CscPattern;

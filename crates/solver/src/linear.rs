@@ -240,6 +240,102 @@ impl LinearSolver for FaerLu {
     }
 }
 
+/// Factorises only the structurally needed part of the matrix: the entries that are
+/// nonzero in the values handed to `factor`, plus the diagonal.
+///
+/// A contact problem's pattern holds every candidate pair of the neighbour list, but only
+/// closed contacts contribute; below jamming most candidates are open and the matrix is
+/// nearly diagonal, while the full pattern's fill costs as much as a jammed bed. The symbolic
+/// analysis of the inner solver is redone only when the set of nonzeros changes, so near
+/// convergence (fixed contact set) it is reused as before.
+pub struct Pruned<L> {
+    inner: L,
+    full: Option<Arc<CscPattern>>,
+    /// Positions in the full value array of the kept entries, and the kept pattern.
+    kept: Vec<usize>,
+    pattern: Option<Arc<CscPattern>>,
+    values: Vec<Real>,
+}
+
+impl<L: LinearSolver> Pruned<L> {
+    /// Wraps `inner`.
+    pub fn new(inner: L) -> Self {
+        Self {
+            inner,
+            full: None,
+            kept: Vec::new(),
+            pattern: None,
+            values: Vec::new(),
+        }
+    }
+
+    /// Rebuilds the kept pattern if the nonzeros of `values` differ from it.
+    fn prune(&mut self, values: &[Real]) -> Result<(), LinearError> {
+        let full = self
+            .full
+            .as_ref()
+            .ok_or(LinearError::Usage("factor before analyze"))?;
+        let (cp, ri) = (full.col_ptr(), full.row_idx());
+        let keep = |k: usize, c: usize| values[k] != 0.0 || ri[k] == c;
+        let same = self.pattern.is_some() && {
+            let mut it = self.kept.iter();
+            (0..full.n()).all(|c| {
+                (cp[c]..cp[c + 1])
+                    .filter(|&k| keep(k, c))
+                    .all(|k| it.next() == Some(&k))
+            }) && it.next().is_none()
+        };
+        if !same {
+            self.kept.clear();
+            let mut entries = Vec::new();
+            for c in 0..full.n() {
+                for k in cp[c]..cp[c + 1] {
+                    if keep(k, c) {
+                        self.kept.push(k);
+                        entries.push((ri[k], c));
+                    }
+                }
+            }
+            let p = CscPattern::from_entries(full.n(), entries);
+            self.inner.analyze(&p)?;
+            self.pattern = Some(p);
+        }
+        Ok(())
+    }
+}
+
+impl<L: LinearSolver> LinearSolver for Pruned<L> {
+    fn name(&self) -> &'static str {
+        self.inner.name()
+    }
+
+    fn analyze(&mut self, pattern: &Arc<CscPattern>) -> Result<(), LinearError> {
+        if !self.full.as_ref().is_some_and(|p| Arc::ptr_eq(p, pattern)) {
+            self.full = Some(pattern.clone());
+            self.pattern = None;
+        }
+        Ok(())
+    }
+
+    fn factor(&mut self, values: &[Real]) -> Result<(), LinearError> {
+        if self.full.as_ref().map(|p| p.nnz()) != Some(values.len()) {
+            return Err(LinearError::Usage("value array does not match the pattern"));
+        }
+        self.prune(values)?;
+        self.values.clear();
+        self.values.extend(self.kept.iter().map(|&k| values[k]));
+        self.inner.factor(&self.values)
+    }
+
+    fn solve(&mut self, rhs: &mut [Real]) -> Result<(), LinearError> {
+        self.inner.solve(rhs)
+    }
+
+    fn counters(&self) -> &LinearCounters {
+        self.inner.counters()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

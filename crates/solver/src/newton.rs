@@ -42,6 +42,29 @@ pub trait Problem {
         residual: &mut [Real],
         jacobian: Option<&mut [Real]>,
     ) -> Evaluation;
+
+    /// The largest multiple of the step `du` from `u` the problem allows (a trust region on
+    /// the unknowns, e.g. a particle may not move further than its neighbour margin allows).
+    /// Below 1, Newton scales the step down to it before the line search; above 1 it bounds
+    /// how far the line search may lengthen it. Default: no limit.
+    fn step_limit(&self, _u: &[Real], _du: &[Real]) -> Real {
+        1.0
+    }
+
+    /// Replaces `jacobian` (the exact one at `u`) by a positive semi-definite approximation,
+    /// for iterations where the exact one cannot be factorised (an energy Hessian that is
+    /// indefinite away from a stable equilibrium). Returns false when the problem has none;
+    /// Newton then raises the damping instead. Default: none.
+    fn convexify(&mut self, _u: &[Real], _jacobian: &mut [Real]) -> bool {
+        false
+    }
+
+    /// True when the problem's set-up (its contacts, its pattern) no longer describes the
+    /// point `u`; Newton then stops with [`Status::Outdated`] for the caller to rebuild it and
+    /// resume. Default: never.
+    fn outdated(&self, _u: &[Real]) -> bool {
+        false
+    }
 }
 
 /// Levenberg-Marquardt damping schedule.
@@ -83,7 +106,8 @@ pub struct NewtonConfig {
     pub max_iterations: usize,
     /// Damping schedule.
     pub damping: Damping,
-    /// Stagnation: stop if the error has not halved over this many iterations (0 = never).
+    /// Stagnation: stop if over this many iterations neither the error has halved nor the
+    /// merit fallen by 1 % (0 = never).
     pub stagnation_window: usize,
 }
 
@@ -113,6 +137,9 @@ pub enum Status {
     Stagnated,
     /// The residual at the starting point is not finite.
     NonFinite,
+    /// The problem's set-up no longer fits the iterate ([`Problem::outdated`]): rebuild it
+    /// and resume from the returned point.
+    Outdated,
 }
 
 /// Seconds spent per phase of a solve.
@@ -153,6 +180,10 @@ pub struct Outcome {
     pub backtracks: usize,
     /// Failed factorisations (damping raised).
     pub failed_factorizations: usize,
+    /// Steps shortened by the problem's step limit.
+    pub limited_steps: usize,
+    /// Iterations that fell back to the problem's convex approximation of the Jacobian.
+    pub convexified: usize,
     /// Damping at the end.
     pub lambda: Real,
     /// Time per phase.
@@ -228,6 +259,8 @@ impl<L: LineSearch> Newton<L> {
             residual_norms: vec![norm(&r)],
             backtracks: 0,
             failed_factorizations: 0,
+            limited_steps: 0,
+            convexified: 0,
             lambda: cfg.damping.initial,
             times: PhaseTimes::default(),
         };
@@ -241,6 +274,7 @@ impl<L: LineSearch> Newton<L> {
             out.times = times;
             return out;
         }
+        let mut merits = vec![ev.energy.unwrap_or_else(|| 0.5 * dot(&r, &r))];
         let mut lambda = cfg.damping.initial;
         'outer: for it in 1..=cfg.max_iterations {
             if ev.error <= 1.0 {
@@ -253,6 +287,7 @@ impl<L: LineSearch> Newton<L> {
             };
             let merit0 = ev.energy.unwrap_or_else(|| 0.5 * dot(&r, &r));
             let rnorm0 = norm(&r);
+            let mut convexified = false;
             loop {
                 a.copy_from_slice(&jac);
                 for k in diag.iter().flatten() {
@@ -263,6 +298,11 @@ impl<L: LineSearch> Newton<L> {
                 times.factor_s += t.elapsed().as_secs_f64();
                 if factored.is_err() {
                     out.failed_factorizations += 1;
+                    if !convexified && problem.convexify(u, &mut jac) {
+                        convexified = true;
+                        out.convexified += 1;
+                        continue;
+                    }
                     lambda = (lambda * cfg.damping.increase).max(cfg.damping.min);
                     if lambda > cfg.damping.max {
                         out.status = Status::LinearSolverFailed;
@@ -282,6 +322,17 @@ impl<L: LineSearch> Newton<L> {
                     }
                     continue;
                 }
+                let limit = problem.step_limit(u, &du);
+                if limit < 1.0 {
+                    du.iter_mut().for_each(|d| *d *= limit);
+                    out.limited_steps += 1;
+                }
+                // Longer steps only for energy minimisation, inside the trust region.
+                let alpha_max = if ev.energy.is_some() {
+                    limit.max(1.0)
+                } else {
+                    1.0
+                };
                 let slope = if ev.energy.is_some() {
                     dot(&r, &du)
                 } else {
@@ -313,6 +364,7 @@ impl<L: LineSearch> Newton<L> {
                         residual_norm: rnorm0,
                     },
                     slope,
+                    alpha_max,
                     &mut trial,
                 );
                 times.line_search_s += t.elapsed().as_secs_f64();
@@ -340,8 +392,20 @@ impl<L: LineSearch> Newton<L> {
             out.iterations = it;
             lambda = (lambda / cfg.damping.decrease).max(cfg.damping.min);
             tracing::debug!(iteration = it, error = ev.error, lambda, "newton");
+            if ev.error > 1.0 && problem.outdated(u) {
+                out.status = Status::Outdated;
+                break;
+            }
+            merits.push(ev.energy.unwrap_or_else(|| 0.5 * dot(&r, &r)));
             let w = cfg.stagnation_window;
-            if w > 0 && it >= w && ev.error > 0.5 * out.errors[it - w] {
+            // Stagnation: over the window the error has not halved and the merit (the energy
+            // of a minimisation: a floppy bed rearranging under a trust region) has not fallen
+            // by 1 % either.
+            if w > 0
+                && it >= w
+                && ev.error > 0.5 * out.errors[it - w]
+                && merits[it] > merits[it - w] - 0.01 * merits[it - w].abs()
+            {
                 out.status = Status::Stagnated;
                 break;
             }
