@@ -1,1 +1,171 @@
-//! End-to-end tests of the grainpress command line (filled as the driver grows).
+//! End-to-end die compactions through the driver library: a small deposited bed compacted
+//! past jamming, every step checked against the acceptance criteria, and the exact checks of
+//! physics.md 3.3 and 4 on continuations of its jammed state.
+//!
+//! The comparisons start from the jammed bed written by a first run (`final.csv`): below
+//! jamming the equilibrium is any overlap-free arrangement, so two runs that differ only by
+//! round-off may rearrange differently there; a jammed bed has a unique equilibrium (up to
+//! rattlers, which carry no force).
+
+use std::path::{Path, PathBuf};
+
+use grainpress_driver::config::{RunConfig, parse};
+use grainpress_driver::run::{RunResult, run};
+
+/// Die radius of the test bed: the small die scaled to 300 spheres, 1.842 mm (300/2000)^(1/3).
+const DIE_RADIUS: f64 = 9.791e-4;
+
+fn run_text(text: &str, out: &Path) -> RunResult {
+    let cfg: RunConfig = parse(text, "test config").expect("valid config");
+    let res = run(&cfg, "test config", out, out, false).expect("run");
+    for f in [
+        "steps.csv",
+        "summary.json",
+        "final.csv",
+        "contacts.csv",
+        "distributions.csv",
+    ] {
+        assert!(out.join(f).is_file(), "{f} missing");
+    }
+    res
+}
+
+/// Deposits 300 spheres and compacts them with Hertz to rho 0.7 in 20 steps (the bed jams on
+/// the way); returns the run and the folder holding its final.csv.
+fn jammed_bed() -> (RunResult, tempfile::TempDir) {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let text = format!(
+        r#"
+[packing]
+count = 300
+die_radius = {DIE_RADIUS}
+seed = 7
+radius = {{ distribution = "monodisperse", value = 1.25e-4 }}
+
+[material]
+young_modulus = 7.0e9
+poisson_ratio = 0.35
+
+[law.hertz]
+
+[protocol.die]
+steps = 20
+rho_end = 0.7
+"#
+    );
+    let res = run_text(&text, dir.path());
+    (res, dir)
+}
+
+/// Continues from `bed` (a final.csv) with `law`, `nu`, `steps` steps to `rho_end`.
+fn continue_from(bed: &Path, law: &str, nu: f64, steps: usize, rho_end: f64) -> RunResult {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let file: PathBuf = bed.join("final.csv");
+    let text = format!(
+        r#"
+packing = {{ file = "{}", die_radius = {DIE_RADIUS} }}
+
+[material]
+young_modulus = 7.0e9
+poisson_ratio = {nu}
+
+{law}
+
+[protocol.die]
+steps = {steps}
+rho_end = {rho_end}
+"#,
+        file.display()
+    );
+    run_text(&text, dir.path())
+}
+
+/// Steps whose punch carries a load far above round-off (newtons).
+const LOADED_N: f64 = 1e-3;
+
+#[test]
+fn hertz_die_run_converges_every_step_with_punch_equal_to_bottom() {
+    let (res, _dir) = jammed_bed();
+    assert_eq!(res.summary.steps_done, 20, "{:?}", res.summary.stopped);
+    assert!(res.rows.iter().all(|r| r.converged));
+    let jammed: Vec<_> = res
+        .rows
+        .iter()
+        .filter(|r| r.punch_force_n > LOADED_N)
+        .collect();
+    assert!(jammed.len() >= 3, "the bed should jam before rho 0.7");
+    for r in jammed {
+        assert!(
+            r.max_imbalance_rel <= 1e-8,
+            "step {}: imbalance {}",
+            r.step,
+            r.max_imbalance_rel
+        );
+        assert!(
+            r.punch_bottom_mismatch_rel <= 1e-6,
+            "step {}: punch {} bottom {}",
+            r.step,
+            r.punch_force_n,
+            r.bottom_force_n
+        );
+        assert!(
+            r.z_nonrattler > 4.0,
+            "step {}: Z' = {}",
+            r.step,
+            r.z_nonrattler
+        );
+    }
+    let last = res.rows.last().unwrap();
+    assert!((last.rho - 0.7).abs() < 1e-12);
+    assert!(last.die_wall_pressure_pa > 0.0);
+}
+
+/// physics.md 3.3: a monodisperse Hertz bed has the same equilibrium at any nu; forces scale
+/// with E/(1 - nu^2), pressures by 1.10031 from nu = 0.35 to 0.45.
+#[test]
+fn hertz_is_independent_of_poisson_ratio_up_to_the_modulus_factor() {
+    let (_, bed) = jammed_bed();
+    let a = continue_from(bed.path(), "[law.hertz]", 0.35, 5, 0.75);
+    let b = continue_from(bed.path(), "[law.hertz]", 0.45, 5, 0.75);
+    let ratio = (1.0 - 0.35f64.powi(2)) / (1.0 - 0.45f64.powi(2));
+    assert!((ratio - 1.10031).abs() < 1e-5);
+    assert_eq!(a.rows.len(), b.rows.len());
+    let mut compared = 0;
+    for (x, y) in a.rows.iter().zip(&b.rows) {
+        assert_eq!(x.n_contacts_pp, y.n_contacts_pp, "step {}", x.step);
+        assert_eq!(x.z_nonrattler, y.z_nonrattler, "step {}", x.step);
+        if x.punch_force_n > LOADED_N {
+            let r = y.punch_pressure_pa / x.punch_pressure_pa;
+            assert!((r / ratio - 1.0).abs() < 1e-6, "step {}: ratio {r}", x.step);
+            let w = y.die_wall_pressure_pa / x.die_wall_pressure_pa;
+            assert!(
+                (w / ratio - 1.0).abs() < 1e-6,
+                "step {}: die-wall ratio {w}",
+                x.step
+            );
+            compared += 1;
+        }
+    }
+    assert!(compared >= 4);
+}
+
+/// The nonlocal law with its nonlocal terms scaled to zero is Hertz (physics.md 2).
+/// (The same check on a boxed cell passes in crates/model/tests/nonlocal.rs.)
+#[test]
+#[ignore = "open: the nonlocal solve of a die step on this jammed bed stagnates"]
+fn nonlocal_at_zero_scale_reproduces_hertz_on_a_die_run() {
+    let (_, bed) = jammed_bed();
+    let h = continue_from(bed.path(), "[law.hertz]", 0.35, 3, 0.72);
+    let n = continue_from(bed.path(), "[law.nonlocal]\nscale = 0.0", 0.35, 3, 0.72);
+    assert_eq!(h.rows.len(), n.rows.len());
+    let mut compared = 0;
+    for (x, y) in h.rows.iter().zip(&n.rows) {
+        assert_eq!(x.n_contacts_pp, y.n_contacts_pp, "step {}", x.step);
+        if x.punch_force_n > LOADED_N {
+            let d = (x.punch_force_n - y.punch_force_n).abs() / x.punch_force_n;
+            assert!(d < 1e-10, "step {}: relative difference {d}", x.step);
+            compared += 1;
+        }
+    }
+    assert!(compared >= 2);
+}

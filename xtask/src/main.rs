@@ -1,1 +1,199 @@
-fn main() {}
+//! `cargo xtask validate` and `cargo xtask test`; see `validation/README.md`.
+
+#![allow(clippy::print_stdout)] // printing results is this binary's job
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use xtask::{die, plates, workspace_root};
+
+const USAGE: &str = "usage:
+  cargo xtask validate [--data-dir DIR] [--out DIR] [--die-count N] [--rho-end RHO] [--die-budget S] [--no-die]
+                         [--die-steps 25,50,125,250] [--die-tols 1e-4,1e-6,1e-8]
+      plate datasets of DIR (default validation/data) against every registered law, the Hertz
+      closed forms, and the die-compaction error-vs-time study; outputs in DIR (default
+      target/validate)
+  cargo xtask test
+      cargo nextest run --workspace --all-targets (or cargo test --workspace), the doctests,
+      then validate";
+
+struct ValidateArgs {
+    data_dir: PathBuf,
+    out: PathBuf,
+    die: Option<die::Study>,
+}
+
+fn parse_validate(args: &[String]) -> Result<ValidateArgs> {
+    let root = workspace_root();
+    let mut a = ValidateArgs {
+        data_dir: root.join("validation/data"),
+        out: root.join("target/validate"),
+        die: Some(die::Study::default()),
+    };
+    let mut it = args.iter();
+    while let Some(flag) = it.next() {
+        let mut value = || {
+            it.next()
+                .with_context(|| format!("{flag} needs a value\n{USAGE}"))
+        };
+        match flag.as_str() {
+            "--data-dir" => a.data_dir = PathBuf::from(value()?),
+            "--out" => a.out = PathBuf::from(value()?),
+            "--no-die" => a.die = None,
+            "--die-count" => {
+                let v = value()?;
+                let n: usize = v.parse().ok().filter(|&n| n > 0).with_context(|| {
+                    format!("--die-count = {v} is invalid: expected a count > 0")
+                })?;
+                if let Some(d) = a.die.as_mut() {
+                    d.count = n;
+                }
+            }
+            "--rho-end" => {
+                let v = value()?;
+                let r: f64 = v
+                    .parse()
+                    .ok()
+                    .filter(|r: &f64| *r > 0.0 && *r <= 1.0)
+                    .with_context(|| {
+                        format!("--rho-end = {v} is invalid: expected 0 < rho <= 1")
+                    })?;
+                if let Some(d) = a.die.as_mut() {
+                    d.rho_end = r;
+                }
+            }
+            "--die-budget" => {
+                let v = value()?;
+                let b: f64 = v
+                    .parse()
+                    .ok()
+                    .filter(|b: &f64| *b >= 0.0)
+                    .with_context(|| {
+                        format!("--die-budget = {v} is invalid: expected seconds >= 0")
+                    })?;
+                if let Some(d) = a.die.as_mut() {
+                    d.budget_s = b;
+                }
+            }
+            "--die-steps" | "--die-tols" => {
+                let v = value()?;
+                let list: Vec<f64> = v
+                    .split(',')
+                    .map(|x| x.trim().parse::<f64>())
+                    .collect::<Result<_, _>>()
+                    .ok()
+                    .filter(|l: &Vec<f64>| !l.is_empty() && l.iter().all(|x| *x > 0.0))
+                    .with_context(|| format!("{flag} = {v} is invalid: expected a comma-separated list of positive numbers"))?;
+                if let Some(d) = a.die.as_mut() {
+                    if flag == "--die-steps" {
+                        d.steps = list.iter().map(|x| *x as usize).collect();
+                    } else {
+                        d.tolerances = list;
+                    }
+                }
+            }
+            other => bail!("unknown argument `{other}`\n{USAGE}"),
+        }
+    }
+    Ok(a)
+}
+
+fn validate(a: &ValidateArgs) -> Result<()> {
+    let t_all = Instant::now();
+    std::fs::create_dir_all(&a.out)
+        .with_context(|| format!("cannot create {}", a.out.display()))?;
+    println!("plate validation: datasets in {}", a.data_dir.display());
+    let t = Instant::now();
+    let report = plates::validate(&a.data_dir, true, Some(&a.out))?;
+    print!("{}", report.table());
+    println!(
+        "plate validation took {:.2} s; per-point errors in {}",
+        t.elapsed().as_secs_f64(),
+        a.out.join("plates_points.csv").display()
+    );
+    let failures = report.failures.clone();
+    if let Some(study) = &a.die {
+        println!();
+        let res = die::run(study, &a.out.join("die"), |s| println!("{s}"))?;
+        print!("{}", res.table());
+        std::fs::write(a.out.join("error_vs_time.csv"), res.csv())?;
+        std::fs::write(a.out.join("error_vs_time.svg"), res.svg())?;
+        println!(
+            "wrote {} and {}",
+            a.out.join("error_vs_time.csv").display(),
+            a.out.join("error_vs_time.svg").display()
+        );
+        let ref_steps = study.steps.iter().copied().max().unwrap_or(0);
+        let ref_tol = study
+            .tolerances
+            .iter()
+            .copied()
+            .fold(f64::INFINITY, f64::min);
+        if let Some(r) = res
+            .runs
+            .iter()
+            .find(|r| r.problem.is_some() && r.steps == ref_steps && r.tol == ref_tol)
+        {
+            // A study, not a check: reported, not failed.
+            println!(
+                "WARNING: die study: the reference run ({ref_steps} steps, tol {ref_tol:e}) did not complete ({}); no deviations computed",
+                r.problem.as_deref().unwrap_or("?")
+            );
+        }
+    }
+    println!("\nvalidate took {:.1} s", t_all.elapsed().as_secs_f64());
+    if !failures.is_empty() {
+        for f in &failures {
+            println!("FAILED: {f}");
+        }
+        bail!("validation failed: {} check(s) missed", failures.len());
+    }
+    println!("validation passed");
+    Ok(())
+}
+
+fn cargo(root: &Path, args: &[&str]) -> Result<()> {
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    println!("$ cargo {}", args.join(" "));
+    let status = Command::new(&cargo)
+        .args(args)
+        .current_dir(root)
+        .status()
+        .with_context(|| format!("cannot run {cargo}"))?;
+    if !status.success() {
+        bail!("`cargo {}` failed ({status})", args.join(" "));
+    }
+    Ok(())
+}
+
+fn test() -> Result<()> {
+    let root = workspace_root();
+    let cargo_bin = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    let has_nextest = Command::new(&cargo_bin)
+        .args(["nextest", "--version"])
+        .output()
+        .is_ok_and(|o| o.status.success());
+    if has_nextest {
+        cargo(&root, &["nextest", "run", "--workspace", "--all-targets"])?;
+    } else {
+        println!("cargo-nextest is not installed; using cargo test");
+        cargo(&root, &["test", "--workspace"])?;
+    }
+    cargo(&root, &["test", "--workspace", "--doc"])?;
+    validate(&parse_validate(&[])?)
+}
+
+fn main() -> Result<()> {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    match args.first().map(String::as_str) {
+        Some("validate") => validate(&parse_validate(&args[1..])?),
+        Some("test") if args.len() == 1 => test(),
+        Some("-h" | "--help") | None => {
+            println!("{USAGE}");
+            Ok(())
+        }
+        Some(other) => bail!("unknown subcommand `{other}`\n{USAGE}"),
+    }
+}

@@ -116,7 +116,6 @@ fn real_main(cli: Cli) -> Result<ExitCode> {
     match cli.command {
         Command::Run { config, out, quiet } => {
             let out = out.unwrap_or_else(|| default_out(config.as_deref()));
-            init_logging(cli.verbose, Some(&out.join("log.jsonl")))?;
             let (cfg, origin, base): (RunConfig, String, PathBuf) = match &config {
                 Some(p) => (
                     config::read(p)?,
@@ -130,6 +129,9 @@ fn real_main(cli: Cli) -> Result<ExitCode> {
                     PathBuf::from("."),
                 ),
             };
+            // A bad config writes nothing, not even the log.
+            cfg.validate(&origin)?;
+            init_logging(cli.verbose, Some(&out.join("log.jsonl")))?;
             let progress = !quiet;
             let res = run::run(&cfg, &origin, &base, &out, progress)?;
             print!("{}", run::report(&res, &out));

@@ -49,10 +49,19 @@ pub fn load_bed(source: &PackingSource, base: &Path) -> Result<Bed> {
                 .zip(&p.radii)
                 .map(|(c, r)| c.x.hypot(c.y) + r)
                 .fold(0.0, Real::max);
+            // A bed from a compaction (a final.csv) overlaps the die wall as it overlaps its
+            // neighbours; deeper than half a radius is no bed of this die.
+            let deepest = p
+                .centers
+                .iter()
+                .zip(&p.radii)
+                .map(|(c, r)| c.x.hypot(c.y) + 0.5 * r)
+                .fold(0.0, Real::max);
             let die_radius = f.die_radius.unwrap_or(fit);
-            if die_radius < fit * (1.0 - 1e-9) {
+            if die_radius < deepest * (1.0 - 1e-9) {
                 anyhow::bail!(
-                    "{}: packing.die_radius = {die_radius} is too small: the bed needs at least {fit}",
+                    "{}: packing.die_radius = {die_radius} is too small: spheres would overlap \
+                     the die wall by more than half their radius (the bed needs at least {deepest})",
                     path.display()
                 );
             }
@@ -272,7 +281,7 @@ pub fn run(
                 final_error: rec.final_error,
                 rebuilds: rec.rebuilds,
             });
-            if rec.step % every == 0 || rec.step == protocol.steps {
+            if rec.step.is_multiple_of(every) || rec.step == protocol.steps {
                 dists.push((
                     rec.step,
                     contact_distributions(&WALL_NAMES, &sys.scene.radii, &states, force_floor, bin),

@@ -83,10 +83,10 @@ pub fn read_packing(path: &Path) -> Result<PackingFile, IoError> {
     };
     let mut header = Vec::new();
     for line in text.lines() {
-        if let Some(rest) = line.trim_start().strip_prefix('#') {
-            if let Some((k, v)) = rest.split_once(':') {
-                header.push((k.trim().to_string(), v.trim().to_string()));
-            }
+        if let Some(rest) = line.trim_start().strip_prefix('#')
+            && let Some((k, v)) = rest.split_once(':')
+        {
+            header.push((k.trim().to_string(), v.trim().to_string()));
         }
     }
     let mut reader = csv::ReaderBuilder::new()

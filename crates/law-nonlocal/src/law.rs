@@ -110,10 +110,10 @@ impl Nonlocal {
     }
 
     fn tables(&self, nu: Real) -> Arc<Tables> {
-        if let Ok(t) = self.tables.read() {
-            if let Some(found) = t.iter().find(|t| t.nu == nu) {
-                return found.clone();
-            }
+        if let Ok(t) = self.tables.read()
+            && let Some(found) = t.iter().find(|t| t.nu == nu)
+        {
+            return found.clone();
         }
         let built = Arc::new(Tables {
             nu,

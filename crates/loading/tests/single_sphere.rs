@@ -77,7 +77,7 @@ fn nonlocal_sphere_in_a_closing_cube_loses_its_equilibrium() {
         .last()
         .expect("some increments converge")
         .d_over_r;
-    assert!(last >= 0.1 && last < 0.2, "last converged d/R {last}");
+    assert!((0.1..0.2).contains(&last), "last converged d/R {last}");
     assert!(d_stop > last && d_stop < 0.2, "stopped at {d_stop}");
     // Forces grow monotonically up to the limit point.
     assert!(

@@ -177,6 +177,7 @@ impl NonlocalLayout {
             &u,
             &mut r,
             &mut Sink::Record(&mut entries),
+            false,
         );
         let diag_count = dim;
         let recorded = entries[diag_count..].to_vec();
@@ -211,6 +212,7 @@ impl NonlocalLayout {
         u: &[Real],
         r: &mut [Real],
         jac: Option<&mut [Real]>,
+        material: bool,
     ) -> NonlocalTotals {
         match jac {
             Some(j) => {
@@ -220,13 +222,13 @@ impl NonlocalLayout {
                     jac: j,
                     next: 0,
                 };
-                let t = self.assemble(scene, law, nl, list, kappa, u, r, &mut sink);
+                let t = self.assemble(scene, law, nl, list, kappa, u, r, &mut sink, material);
                 if let Sink::Scatter { next, .. } = sink {
                     debug_assert_eq!(next, self.slots.len());
                 }
                 t
             }
-            None => self.assemble(scene, law, nl, list, kappa, u, r, &mut Sink::None),
+            None => self.assemble(scene, law, nl, list, kappa, u, r, &mut Sink::None, material),
         }
     }
 
@@ -241,6 +243,7 @@ impl NonlocalLayout {
         u: &[Real],
         r: &mut [Real],
         sink: &mut Sink<'_>,
+        material: bool,
     ) -> NonlocalTotals {
         let off = self.offset;
         let x = |i: usize| Vec3::new(u[3 * i], u[3 * i + 1], u[3 * i + 2]);
@@ -302,7 +305,11 @@ impl NonlocalLayout {
                         r[3 * i + a] -= g.p * g.n[a];
                         r[3 * j + a] += g.p * g.n[a];
                     }
-                    let k = pair_tangent(&g.n, g.dist, g.p, g.k);
+                    let k = if material {
+                        g.n * g.n.transpose() * g.k
+                    } else {
+                        pair_tangent(&g.n, g.dist, g.p, g.k)
+                    };
                     sink.block(3 * i, 3 * i, &k);
                     sink.block(3 * j, 3 * j, &k);
                     sink.block(3 * i, 3 * j, &(-k));
@@ -314,7 +321,11 @@ impl NonlocalLayout {
                     for a in 0..3 {
                         r[3 * i + a] -= g.p * g.n[a];
                     }
-                    let k = g.n * g.n.transpose() * g.k - g.hess * g.p;
+                    let k = if material {
+                        g.n * g.n.transpose() * g.k
+                    } else {
+                        g.n * g.n.transpose() * g.k - g.hess * g.p
+                    };
                     sink.block(3 * i, 3 * i, &k);
                     sink.vec_col(3 * i, col_g, &(-g.n * g.k));
                 }

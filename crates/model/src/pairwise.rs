@@ -109,6 +109,7 @@ pub struct Totals {
 }
 
 /// Evaluates residual (minus the net force per sphere) and, if asked, the Jacobian.
+#[allow(clippy::too_many_arguments)]
 pub fn evaluate(
     scene: &Scene,
     law: &dyn ContactLaw,
@@ -151,7 +152,9 @@ pub fn evaluate(
                 }
                 if let Some(jm) = jac.as_deref_mut() {
                     let k = match tangent {
-                        Tangent::Exact | Tangent::Auto => pair_tangent(&n, dist, nf.force, nf.stiffness),
+                        Tangent::Exact | Tangent::Auto => {
+                            pair_tangent(&n, dist, nf.force, nf.stiffness)
+                        }
                         Tangent::Material => material_tangent(&n, nf.stiffness),
                     };
                     add_lower(jm, &layout.diag[i], &k);

@@ -407,8 +407,9 @@ const MAX_REBUILDS: usize = 200;
 
 /// Largest particle displacement per Newton step, as a fraction of the neighbour margin:
 /// a trust region that keeps a floppy particle from jumping past neighbours the list has
-/// not seen. Well below the 45 % of the margin at which the list goes stale, so that a solve
-/// takes a few limited steps before it has to rebuild.
+/// not seen. Below the 45 % of the margin at which the list goes stale; measured on a
+/// 300-sphere bed to rho 0.8 in 30 steps: 0.2 needs 6,124 Newton iterations, 0.25 4,772, 0.4
+/// 3,926.
 const STEP_LIMIT_OF_MARGIN: Real = 0.4;
 
 /// The equilibrium problem, as the solver sees it.
@@ -480,6 +481,22 @@ impl Problem for EquilibriumProblem<'_> {
                 );
                 true
             }
+            (_, Some(nl), Tangent::Auto) => {
+                let mut r = vec![0.0; u.len()];
+                let coupling = s.law.nonlocal().expect("per-particle law");
+                nl.evaluate(
+                    &s.scene,
+                    s.law.as_ref(),
+                    coupling,
+                    &s.list,
+                    s.kappa(),
+                    u,
+                    &mut r,
+                    Some(jacobian),
+                    true,
+                );
+                true
+            }
             _ => false,
         }
     }
@@ -503,6 +520,7 @@ impl Problem for EquilibriumProblem<'_> {
                     u,
                     r,
                     jac,
+                    s.config.tangent == Tangent::Material,
                 );
                 self.last_clamped = t.clamped_particle.map(|p| (t.clamped, p));
                 (None, t.force_sum, t.closed, t.gamma_force_residual)

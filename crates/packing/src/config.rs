@@ -151,18 +151,18 @@ impl RadiusSpec {
             ("sigma", self.sigma),
         ];
         for (name, v) in fields {
-            if let Some(v) = v {
-                if !allowed.contains(&name) {
-                    return Err(invalid(
-                        name,
-                        v,
-                        format!(
-                            "distribution \"{}\" does not use `{name}`; it takes {}",
-                            kind.name(),
-                            allowed.join(", ")
-                        ),
-                    ));
-                }
+            if let Some(v) = v
+                && !allowed.contains(&name)
+            {
+                return Err(invalid(
+                    name,
+                    v,
+                    format!(
+                        "distribution \"{}\" does not use `{name}`; it takes {}",
+                        kind.name(),
+                        allowed.join(", ")
+                    ),
+                ));
             }
         }
         let need = |name: &str, v: Option<Real>| -> Result<Real, PackingError> {
@@ -313,6 +313,7 @@ impl DepositionConfig {
             RadiusDistribution::Lognormal { median, .. } => ("median", median),
         };
         let limit = max_radius_for(self.die_radius);
+        #[allow(clippy::neg_cmp_op_on_partial_ord)] // also rejects NaN
         if !(rmax < limit) {
             return Err(invalid(
                 field,

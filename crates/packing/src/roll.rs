@@ -451,11 +451,11 @@ impl Roller {
             let bb = 2.0 * rho * e.dot(&circle.v);
             let graze = 2.0 * rk * GRAZE * mv.r;
             let touch = 2.0 * rk * mv.tol;
-            if let Some(t) = first_entry(kk, aa, bb, limit, graze, touch) {
-                if best.is_none_or(|(bt, _)| t < bt) {
-                    best = Some((t, false));
-                    limit = t;
-                }
+            if let Some(t) = first_entry(kk, aa, bb, limit, graze, touch)
+                && best.is_none_or(|(bt, _)| t < bt)
+            {
+                best = Some((t, false));
+                limit = t;
             }
         }
         // Floor: c_z(t) - r.
@@ -467,20 +467,19 @@ impl Roller {
             limit,
             GRAZE * mv.r,
             mv.tol,
-        ) {
-            if best.is_none_or(|(bt, _)| t <= bt) {
-                best = Some((t, true));
-                limit = t;
-            }
+        ) && best.is_none_or(|(bt, _)| t <= bt)
+        {
+            best = Some((t, true));
+            limit = t;
         }
         // Die wall: chord bisection, only when the circle can come near it.
         let m_rho = circle.m.x.hypot(circle.m.y);
         if m_rho + rho > mv.rc - mv.tol {
             let touching = mv.rc - c0.x.hypot(c0.y) < mv.tol;
-            if let Some(t) = die_on_circle(circle, limit, mv, touching) {
-                if best.is_none_or(|(bt, _)| t < bt) {
-                    best = Some((t, false));
-                }
+            if let Some(t) = die_on_circle(circle, limit, mv, touching)
+                && best.is_none_or(|(bt, _)| t < bt)
+            {
+                best = Some((t, false));
             }
         }
         best

@@ -150,7 +150,7 @@ mod tests {
     #[test]
     fn lengthens_a_short_step_up_to_the_limit_and_ends_on_the_best() {
         // merit(alpha) = (alpha - 3)^2: the full step falls short by a factor 3 (an opening
-        // Hertz contact). Trials 1, 1.5, 2.25, 3.375 (worse), then 2.25 again.
+        // Hertz contact). Trials 1, 1.5, 2.25, 3.375, 5.0625 (worse), then 3.375 again.
         let ls = Backtracking::default();
         let start = Trial {
             merit: 9.0,
@@ -165,8 +165,8 @@ mod tests {
             })
         };
         let (alpha, _) = ls.search(start, -6.0, 10.0, &mut f).unwrap();
-        assert_eq!(alpha, 2.25);
-        assert_eq!(seen, vec![1.0, 1.5, 2.25, 3.375, 2.25]);
+        assert_eq!(alpha, 3.375);
+        assert_eq!(seen, vec![1.0, 1.5, 2.25, 3.375, 5.0625, 3.375]);
         // With alpha_max = 1 the full step stands.
         let mut g = |a: Real| {
             Some(Trial {

@@ -114,7 +114,7 @@ pub struct NewtonConfig {
 impl Default for NewtonConfig {
     fn default() -> Self {
         Self {
-            max_iterations: 200,
+            max_iterations: 1000,
             damping: Damping::default(),
             stagnation_window: 40,
         }
@@ -379,6 +379,13 @@ impl<L: LineSearch> Newton<L> {
                     }
                     (Ok((_, rejected)), None) | (Err(rejected), _) => {
                         out.backtracks += rejected;
+                        // No descent along the exact Newton direction (an indefinite
+                        // Jacobian): try the convex approximation before more damping.
+                        if !convexified && problem.convexify(u, &mut jac) {
+                            convexified = true;
+                            out.convexified += 1;
+                            continue;
+                        }
                         lambda *= cfg.damping.increase;
                         if lambda > cfg.damping.max {
                             out.status = Status::LineSearchFailed;

@@ -1,0 +1,225 @@
+//! The `grainpress` command line: law listing, config errors (file, field, value, nonzero
+//! exit, no panic, no output), the single-sphere protocols and every shipped config.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn grainpress(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_grainpress"))
+        .args(args)
+        .output()
+        .expect("grainpress runs")
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn configs() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs")
+}
+
+#[test]
+fn laws_list_names_every_registered_law_with_its_summary() {
+    let o = grainpress(&["laws", "list"]);
+    assert!(o.status.success());
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(out.contains("hertz"), "{out}");
+    assert!(
+        out.contains("nonlocal") && out.contains("Gonzalez–Cuitiño nonlocal contact formulation"),
+        "{out}"
+    );
+}
+
+/// Writes `text` as a config in a temp dir and runs `grainpress run` on it.
+fn run_config(text: &str) -> (Output, tempfile::TempDir) {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("bad.toml");
+    std::fs::write(&cfg, text).unwrap();
+    let out = dir.path().join("out");
+    let o = grainpress(&[
+        "run",
+        cfg.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--quiet",
+    ]);
+    (o, dir)
+}
+
+fn assert_clean_failure(o: &Output, dir: &Path, needles: &[&str]) {
+    let e = stderr(o);
+    assert_eq!(o.status.code(), Some(2), "{e}");
+    assert!(!e.contains("panicked"), "{e}");
+    for n in needles {
+        assert!(e.contains(n), "missing {n:?} in: {e}");
+    }
+    assert!(
+        !dir.join("out/steps.csv").exists(),
+        "no output on a config error"
+    );
+}
+
+const GOOD: &str = r#"
+[packing]
+count = 50
+die_radius = 6.0e-4
+seed = 1
+radius = { distribution = "monodisperse", value = 1.25e-4 }
+
+[material]
+young_modulus = 7.0e9
+poisson_ratio = 0.35
+
+[law.hertz]
+
+[protocol.die]
+steps = 5
+rho_end = 0.55
+"#;
+
+#[test]
+fn unknown_law_is_an_error_that_lists_the_registered_ones() {
+    let (o, dir) = run_config(&GOOD.replace("[law.hertz]", "[law.hooke]"));
+    assert_clean_failure(&o, dir.path(), &["bad.toml", "hooke", "hertz", "nonlocal"]);
+}
+
+#[test]
+fn bad_values_name_the_file_the_field_and_the_value() {
+    let cases = [
+        (
+            "poisson_ratio = 0.35",
+            "poisson_ratio = 0.7",
+            "poisson_ratio",
+            "0.7",
+        ),
+        (
+            "young_modulus = 7.0e9",
+            "young_modulus = -1.0",
+            "young_modulus",
+            "-1",
+        ),
+        ("steps = 5", "steps = 0", "steps", "0"),
+        ("rho_end = 0.55", "rho_end = 1.7", "rho_end", "1.7"),
+        ("count = 50", "count = 0", "count", "0"),
+    ];
+    for (from, to, field, value) in cases {
+        let (o, dir) = run_config(&GOOD.replace(from, to));
+        assert_clean_failure(&o, dir.path(), &["bad.toml", field, value]);
+    }
+}
+
+#[test]
+fn unknown_field_and_syntax_errors_are_reported_with_the_file() {
+    let (o, dir) = run_config(&GOOD.replace("seed = 1", "seed = 1\ncolour = 3"));
+    assert_clean_failure(&o, dir.path(), &["bad.toml", "colour"]);
+    let (o, dir) = run_config("[packing\ncount = 3");
+    assert_clean_failure(&o, dir.path(), &["bad.toml"]);
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("missing-out");
+    let o = grainpress(&[
+        "run",
+        "/nonexistent/config.toml",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(!out.exists(), "no output folder for a missing config");
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("/nonexistent/config.toml"));
+}
+
+#[test]
+fn a_small_run_writes_every_output_file() {
+    let (o, dir) = run_config(GOOD);
+    assert!(o.status.success(), "{}", stderr(&o));
+    for f in [
+        "steps.csv",
+        "summary.json",
+        "final.csv",
+        "contacts.csv",
+        "distributions.csv",
+        "state.json",
+        "log.jsonl",
+    ] {
+        assert!(dir.path().join("out").join(f).is_file(), "{f} missing");
+    }
+    let steps = std::fs::read_to_string(dir.path().join("out/steps.csv")).unwrap();
+    let header = steps.lines().next().unwrap();
+    for col in [
+        "step",
+        "rho",
+        "punch_height_m",
+        "punch_force_n",
+        "bottom_force_n",
+        "die_wall_force_n",
+        "punch_pressure_pa",
+        "die_wall_pressure_pa",
+        "bottom_pressure_pa",
+        "z_mech",
+        "z_nonrattler",
+        "rattler_fraction",
+        "n_contacts_pp",
+        "n_contacts_wall",
+        "max_imbalance_rel",
+        "newton_iters",
+        "converged",
+    ] {
+        assert!(
+            header.split(',').any(|c| c == col),
+            "column {col} missing: {header}"
+        );
+    }
+    assert_eq!(steps.lines().count(), 1 + 5, "header and 5 steps");
+    assert!(!steps.contains("NaN"));
+}
+
+#[test]
+fn plates_and_box_write_their_curves_for_any_law() {
+    for (cmd, file) in [("plates", "plates.csv"), ("box", "box.csv")] {
+        for law in ["hertz", "nonlocal"] {
+            let dir = tempfile::tempdir().unwrap();
+            let o = grainpress(&[
+                cmd,
+                "--law",
+                law,
+                "--nu",
+                "0.35",
+                "--dmax",
+                "0.05",
+                "--steps",
+                "5",
+                "--out",
+                dir.path().to_str().unwrap(),
+            ]);
+            assert!(o.status.success(), "{cmd} {law}: {}", stderr(&o));
+            let text = std::fs::read_to_string(dir.path().join(file)).unwrap();
+            assert!(text.starts_with("d_over_r,force_over_er2,contact_radius_over_r"));
+            assert_eq!(text.lines().count(), 6, "{text}");
+        }
+    }
+    let o = grainpress(&["plates", "--law", "hooke"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("hertz"));
+}
+
+#[test]
+fn every_shipped_config_parses_and_validates() {
+    use grainpress_driver::config::{PackConfig, RunConfig, read};
+    let mut n = 0;
+    for e in std::fs::read_dir(configs()).unwrap() {
+        let path = e.unwrap().path();
+        let name = path.file_name().unwrap().to_string_lossy().into_owned();
+        if name.starts_with("packing") {
+            let c: PackConfig = read(&path).unwrap_or_else(|e| panic!("{name}: {e:#}"));
+            c.packing
+                .validate()
+                .unwrap_or_else(|e| panic!("{name}: {e}"));
+        } else {
+            let c: RunConfig = read(&path).unwrap_or_else(|e| panic!("{name}: {e:#}"));
+            c.validate(&name)
+                .unwrap_or_else(|e| panic!("{name}: {e:#}"));
+        }
+        n += 1;
+    }
+    assert!(n >= 9);
+}
