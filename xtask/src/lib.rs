@@ -8,6 +8,7 @@
 // Name every law crate through the driver, so their registrations are linked.
 pub use grainpress_driver::law_by_name;
 
+pub mod bench;
 pub mod dataset;
 pub mod die;
 pub mod plates;

@@ -15,6 +15,10 @@ const USAGE: &str = "usage:
       plate datasets of DIR (default validation/data) against every registered law, the Hertz
       closed forms, and the die-compaction error-vs-time study; outputs in DIR (default
       target/validate)
+  cargo xtask bench [reference] <config.toml>
+      one whole die-compaction run of the config (release build), recorded with the machine and
+      the command in target/bench/<config-name>.json (wall time, peak memory, steps, Newton
+      iterations per step, cut-backs, seconds per phase)
   cargo xtask test
       cargo nextest run --workspace --all-targets (or cargo test --workspace), the doctests,
       then validate";
@@ -190,6 +194,16 @@ fn main() -> Result<()> {
     match args.first().map(String::as_str) {
         Some("validate") => validate(&parse_validate(&args[1..])?),
         Some("test") if args.len() == 1 => test(),
+        Some("bench") => {
+            let rest: Vec<&String> = args[1..].iter().filter(|a| *a != "reference").collect();
+            let [config] = rest.as_slice() else {
+                bail!("bench needs one config file\n{USAGE}");
+            };
+            let command = format!("cargo xtask {}", args.join(" "));
+            let (path, line) = xtask::bench::bench(Path::new(config), &workspace_root(), &command)?;
+            println!("{line}\nwrote {}", path.display());
+            Ok(())
+        }
         Some("-h" | "--help") | None => {
             println!("{USAGE}");
             Ok(())

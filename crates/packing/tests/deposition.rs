@@ -279,3 +279,16 @@ fn bad_config_is_an_error_not_a_panic() {
     let err = deposit(&cfg).unwrap_err().to_string();
     assert!(err.contains("packing.radius.value = -1"), "{err}");
 }
+
+/// The acceptance check of the reference bed (40,000 spheres, 10 mm die): no overlap, every
+/// sphere stable, bulk fraction 0.56-0.60. Quadratic checks; run it in release:
+/// `cargo test --release -p grainpress-packing --test deposition -- --ignored`.
+#[test]
+#[ignore = "40,000 spheres with O(N^2) checks: run in release on demand"]
+fn reference_bed_is_overlap_free_stable_and_in_the_expected_fraction() {
+    let bed = deposit(&config_file("packing-reference.toml")).unwrap();
+    assert_eq!(bed.centers.len(), 40_000);
+    check_bed(&bed, "reference");
+    let phi = bed.bulk_packing_fraction().unwrap();
+    assert!((0.56..=0.60).contains(&phi), "bulk fraction {phi}");
+}
