@@ -7,6 +7,7 @@ use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use grainpress_driver::config::{self, PackConfig, RunConfig};
 use grainpress_driver::{pack, plates, run};
+use grainpress_loading::plates::Enclosure;
 use tracing_subscriber::prelude::*;
 use tracing_subscriber::{EnvFilter, fmt};
 
@@ -112,6 +113,13 @@ fn main() -> ExitCode {
     }
 }
 
+/// `grainpress plates` and `grainpress box`.
+fn single_sphere(verbose: u8, args: &plates::PlatesArgs, enclosure: Enclosure) -> Result<ExitCode> {
+    init_logging(verbose, None)?;
+    print!("{}", plates::run(args, enclosure)?);
+    Ok(ExitCode::SUCCESS)
+}
+
 fn real_main(cli: Cli) -> Result<ExitCode> {
     match cli.command {
         Command::Run { config, out, quiet } => {
@@ -154,21 +162,7 @@ fn real_main(cli: Cli) -> Result<ExitCode> {
             print!("{}", grainpress_driver::laws_list());
             Ok(ExitCode::SUCCESS)
         }
-        Command::Plates(args) => {
-            init_logging(cli.verbose, None)?;
-            print!(
-                "{}",
-                plates::run(&args, grainpress_loading::plates::Enclosure::TwoPlates)?
-            );
-            Ok(ExitCode::SUCCESS)
-        }
-        Command::Box(args) => {
-            init_logging(cli.verbose, None)?;
-            print!(
-                "{}",
-                plates::run(&args, grainpress_loading::plates::Enclosure::Box)?
-            );
-            Ok(ExitCode::SUCCESS)
-        }
+        Command::Plates(args) => single_sphere(cli.verbose, &args, Enclosure::TwoPlates),
+        Command::Box(args) => single_sphere(cli.verbose, &args, Enclosure::Box),
     }
 }
