@@ -20,7 +20,7 @@ const USAGE: &str = "usage:
       the command in target/bench/<config-name>.json (wall time, peak memory, steps, Newton
       iterations per step, cut-backs, seconds per phase)
   cargo xtask test
-      cargo nextest run --workspace --all-targets (or cargo test --workspace), the doctests,
+      cargo nextest run --workspace --all-targets --cargo-profile ci (or cargo test), the doctests,
       then validate";
 
 struct ValidateArgs {
@@ -180,12 +180,22 @@ fn test() -> Result<()> {
         .output()
         .is_ok_and(|o| o.status.success());
     if has_nextest {
-        cargo(&root, &["nextest", "run", "--workspace", "--all-targets"])?;
+        cargo(
+            &root,
+            &[
+                "nextest",
+                "run",
+                "--workspace",
+                "--all-targets",
+                "--cargo-profile",
+                "ci",
+            ],
+        )?;
     } else {
         println!("cargo-nextest is not installed; using cargo test");
-        cargo(&root, &["test", "--workspace"])?;
+        cargo(&root, &["test", "--workspace", "--profile", "ci"])?;
     }
-    cargo(&root, &["test", "--workspace", "--doc"])?;
+    cargo(&root, &["test", "--workspace", "--doc", "--profile", "ci"])?;
     validate(&parse_validate(&[])?)
 }
 
