@@ -1,5 +1,8 @@
-//! Error against run time for die compaction: one deposited Hertz bed compacted with several
-//! step counts and force tolerances, each compared with the finest run.
+//! Error against run time for die compaction: one deposited Hertz bed is compacted past
+//! jamming once; from that jammed state it is compacted further with several step counts and
+//! force tolerances, each compared with the finest run. Starting jammed keeps the comparison
+//! to solver and step-size error: below jamming the equilibrium is any overlap-free
+//! arrangement, and runs that differ in step size jam into different packings.
 
 use std::fmt::Write;
 use std::path::Path;
@@ -14,6 +17,11 @@ use grainpress_driver::output::StepRow;
 pub struct Study {
     /// Spheres in the bed.
     pub count: usize,
+    /// Relative density the deposited bed is first compacted to (past jamming), in
+    /// `jam_steps` steps at tolerance 1e-8; the study starts there.
+    pub rho_start: f64,
+    /// Steps of that first compaction.
+    pub jam_steps: usize,
     /// Relative density at the last step.
     pub rho_end: f64,
     /// Step counts; the largest is the reference.
@@ -28,7 +36,9 @@ impl Default for Study {
     fn default() -> Self {
         Self {
             count: 300,
-            rho_end: 0.75,
+            rho_start: 0.65,
+            jam_steps: 30,
+            rho_end: 0.8,
             steps: vec![25, 50, 125, 250],
             tolerances: vec![1e-4, 1e-6, 1e-8],
             budget_s: 180.0,
@@ -180,7 +190,36 @@ pub fn run(study: &Study, out: &Path, mut log: impl FnMut(&str)) -> Result<Study
         bed.radii.len(),
         study.rho_end
     ));
-    let packing = format!("packing = {{ file = \"bed.csv\", die_radius = {rd:e} }}");
+    let t_jam = Instant::now();
+    let deposited = format!("packing = {{ file = \"bed.csv\", die_radius = {rd:e} }}");
+    let jam_cfg: RunConfig = parse(
+        &config_text(&deposited, study.jam_steps, study.rho_start, 1e-8),
+        "die study (jamming)",
+    )?;
+    let jam = grainpress_driver::run::run(
+        &jam_cfg,
+        "die study (jamming)",
+        out,
+        &out.join("jam"),
+        false,
+    )?;
+    if let Some(stop) = &jam.summary.stopped {
+        anyhow::bail!(
+            "die study: compacting the deposited bed to rho {} stopped at step {} ({:?})",
+            study.rho_start,
+            stop.step,
+            stop.status
+        );
+    }
+    std::fs::copy(out.join("jam/final.csv"), out.join("jammed.csv"))?;
+    let z = jam.rows.last().map_or(0.0, |r| r.z_mech);
+    log(&format!(
+        "  compacted to rho {} in {} steps ({:.2} s, Z = {z:.3}); the study starts from that jammed bed",
+        study.rho_start,
+        study.jam_steps,
+        t_jam.elapsed().as_secs_f64()
+    ));
+    let packing = format!("packing = {{ file = \"jammed.csv\", die_radius = {rd:e} }}");
     let ref_steps = *study.steps.iter().max().context("no step counts")?;
     let ref_tol = study
         .tolerances
