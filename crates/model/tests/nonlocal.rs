@@ -100,16 +100,7 @@ fn nonlocal_plates_are_four_percent_stiffer_than_hertz_at_one_percent() {
         Box::new(Nonlocal::new(NonlocalForm::SelfTerm, 1.0)),
     );
     let mut hz = plates(d, 0.35, Box::new(Hertz));
-    assert!(
-        nl.solve(&Newton::default(), &mut FaerLu::default())
-            .outcome
-            .converged()
-    );
-    assert!(
-        hz.solve(&Newton::default(), &mut FaerCholesky::default())
-            .outcome
-            .converged()
-    );
+    solve_nonlocal_and_hertz(&mut nl, &mut hz);
     let excess = wall_force(&nl, "top") / wall_force(&hz, "top") - 1.0;
     assert!((excess - 0.040).abs() <= 0.005, "excess {excess}");
 }
@@ -250,20 +241,19 @@ fn both_forms_reach_the_same_equilibrium() {
 fn zero_scale_reproduces_hertz() {
     let mut a = boxed(Box::new(Nonlocal::new(NonlocalForm::SelfTerm, 0.0)));
     let mut b = boxed(Box::new(Hertz));
-    assert!(
-        a.solve(&Newton::default(), &mut FaerLu::default())
-            .outcome
-            .converged()
-    );
-    assert!(
-        b.solve(&Newton::default(), &mut FaerCholesky::default())
-            .outcome
-            .converged()
-    );
+    solve_nonlocal_and_hertz(&mut a, &mut b);
     let (fa, fb) = (wall_force(&a, "lid"), wall_force(&b, "lid"));
     assert!(fb > 0.0);
     assert!((fa - fb).abs() <= 1e-10 * fb, "{fa} vs {fb}");
     for (x, y) in a.scene.centers.iter().zip(&b.scene.centers) {
         assert!((x - y).norm() <= 1e-10 * R);
     }
+}
+
+/// Solves a nonlocal system (LU) and a Hertz one (Cholesky), both to convergence.
+fn solve_nonlocal_and_hertz(nonlocal: &mut System, hertz: &mut System) {
+    let nl = nonlocal.solve(&Newton::default(), &mut FaerLu::default());
+    assert!(nl.outcome.converged(), "nonlocal: {:?}", nl.outcome.status);
+    let hz = hertz.solve(&Newton::default(), &mut FaerCholesky::default());
+    assert!(hz.outcome.converged(), "hertz: {:?}", hz.outcome.status);
 }
