@@ -14,7 +14,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
-use grainpress_contact::LawSpec;
+use grainpress_contact::{Coupling, LawSpec};
 use grainpress_core::{Material, Real};
 use grainpress_loading::die::DieCompaction;
 use grainpress_model::{SystemConfig, Tangent, Tolerance};
@@ -98,8 +98,12 @@ pub struct SolverSection {
     pub line_search: Backtracking,
     /// Linear solver.
     pub linear: LinearKind,
-    /// Jacobian Newton factorises (pairwise laws): "material" or "exact".
+    /// Jacobian Newton factorises: "auto" (exact, convex fallback), "material" or "exact".
     pub tangent: Tangent,
+    /// Error (in tolerances) above which Newton iterates on the convex approximation of the
+    /// Jacobian. Default: 1000 for laws coupling per particle (their LU factorisation cannot
+    /// tell an indefinite tangent), never for pairwise laws (Cholesky falls back by itself).
+    pub convex_above: Option<Real>,
 }
 
 impl Default for SolverSection {
@@ -114,6 +118,7 @@ impl Default for SolverSection {
             line_search: Backtracking::default(),
             linear: LinearKind::Auto,
             tangent: s.tangent,
+            convex_above: None,
         }
     }
 }
@@ -128,12 +133,17 @@ impl SolverSection {
         }
     }
 
-    /// The Newton solver.
-    pub fn newton(&self) -> Newton {
+    /// The Newton solver for a law of the given coupling.
+    pub fn newton(&self, coupling: Coupling) -> Newton {
+        let convex_above = self.convex_above.unwrap_or(match coupling {
+            Coupling::Pairwise => Real::INFINITY,
+            Coupling::PerParticle => 1e3,
+        });
         Newton::new(
             NewtonConfig {
                 max_iterations: self.max_iterations,
                 damping: self.damping,
+                convex_above,
                 ..Default::default()
             },
             self.line_search,

@@ -174,13 +174,19 @@ pub fn run(
         .map_err(|e| anyhow::anyhow!("{origin}: {e}"))?;
     let law_name = law.name();
     let coupling = law.coupling();
+    if coupling == Coupling::Pairwise && cfg.solver.linear == LinearKind::Lu {
+        anyhow::bail!(
+            "{origin}: solver.linear = \"lu\" does not apply to the {law_name} law: its system is \
+             symmetric and stored as one triangle, factorised by Cholesky; use \"auto\""
+        );
+    }
     let mut system = System::new(scene, law, cfg.solver.system());
     // Leave out what the scene does not need: Cholesky for symmetric (pairwise) systems.
     let mut linear: Box<dyn LinearSolver> = match (coupling, cfg.solver.linear) {
         (Coupling::Pairwise, LinearKind::Auto) => Box::new(Pruned::new(FaerCholesky::default())),
         _ => Box::new(Pruned::new(FaerLu::default())),
     };
-    let newton = cfg.solver.newton();
+    let newton = cfg.solver.newton(coupling);
     let force_floor = cfg.solver.tolerance.absolute * system.scene.force_scale();
     let jam_threshold = 1e4 * force_floor;
     let rd = bed.die_radius;

@@ -109,6 +109,12 @@ pub struct NewtonConfig {
     /// Stagnation: stop if over this many iterations neither the error has halved nor the
     /// merit fallen by 1 % (0 = never).
     pub stagnation_window: usize,
+    /// While the error is above this, iterate on the problem's convex approximation of the
+    /// Jacobian ([`Problem::convexify`]) rather than the exact one; below it, exact (with the
+    /// approximation as fallback). Far from equilibrium the exact tangent of a contact problem
+    /// can be indefinite without the factorisation noticing (LU), and its Newton step heads
+    /// for a saddle; close to it the exact tangent gives quadratic convergence.
+    pub convex_above: Real,
 }
 
 impl Default for NewtonConfig {
@@ -117,6 +123,7 @@ impl Default for NewtonConfig {
             max_iterations: 1000,
             damping: Damping::default(),
             stagnation_window: 40,
+            convex_above: Real::INFINITY,
         }
     }
 }
@@ -287,7 +294,10 @@ impl<L: LineSearch> Newton<L> {
             };
             let merit0 = ev.energy.unwrap_or_else(|| 0.5 * dot(&r, &r));
             let rnorm0 = norm(&r);
-            let mut convexified = false;
+            let mut convexified = ev.error > cfg.convex_above && problem.convexify(u, &mut jac);
+            if convexified {
+                out.convexified += 1;
+            }
             loop {
                 a.copy_from_slice(&jac);
                 for k in diag.iter().flatten() {
