@@ -114,7 +114,11 @@ fn unknown_field_and_syntax_errors_are_reported_with_the_file() {
     let (o, dir) = run_config(&GOOD.replace("seed = 1", "seed = 1\ncolour = 3"));
     assert_clean_failure(&o, dir.path(), &["bad.toml", "colour"]);
     let (o, dir) = run_config(&format!("{GOOD}\n[solver]\nlinear = \"lu\"\n"));
-    assert_clean_failure(&o, dir.path(), &["bad.toml", "solver.linear", "lu", "hertz"]);
+    assert_clean_failure(
+        &o,
+        dir.path(),
+        &["bad.toml", "solver.linear", "lu", "hertz"],
+    );
     let (o, dir) = run_config("[packing\ncount = 3");
     assert_clean_failure(&o, dir.path(), &["bad.toml"]);
     let dir = tempfile::tempdir().unwrap();
