@@ -95,12 +95,7 @@ impl ContactList {
         if self.ref_centers.len() != scene.len() || self.ref_walls.len() != scene.walls.len() {
             return true;
         }
-        let dx = self
-            .ref_centers
-            .iter()
-            .zip(&scene.centers)
-            .map(|(a, b)| (a - b).norm())
-            .fold(0.0, Real::max);
+        let dx = self.drift(scene.centers.iter().copied());
         let dw = self
             .ref_walls
             .iter()
@@ -123,13 +118,17 @@ impl ContactList {
     /// positions `u` (x0, y0, z0, x1, ...) may miss a contact (the criterion of
     /// [`ContactList::is_stale`]).
     pub fn is_stale_at(&self, u: &[Real]) -> bool {
-        let dx = self
-            .ref_centers
-            .iter()
-            .zip(u.chunks_exact(3))
-            .map(|(a, b)| (a - Vec3::new(b[0], b[1], b[2])).norm())
-            .fold(0.0, Real::max);
+        let dx = self.drift(u.chunks_exact(3).map(|b| Vec3::new(b[0], b[1], b[2])));
         2.0 * dx > 0.9 * self.margin
+    }
+
+    /// Largest distance of a particle from where it was at `build`.
+    fn drift(&self, centers: impl Iterator<Item = Vec3>) -> Real {
+        self.ref_centers
+            .iter()
+            .zip(centers)
+            .map(|(a, b)| (a - b).norm())
+            .fold(0.0, Real::max)
     }
 
     /// The margin the candidates were found with, metres.

@@ -26,8 +26,9 @@ use grainpress_core::{Mat3, Real, Vec3};
 use grainpress_solver::CscPattern;
 
 use crate::contacts::{ContactList, Other};
-use crate::pairwise::pair_tangent;
+use crate::pairwise::{pair_stiffness, wall_stiffness};
 use crate::scene::Scene;
+use crate::system::Tangent;
 
 /// One side of a contact seen from a particle.
 #[derive(Clone, Copy, Debug)]
@@ -177,7 +178,7 @@ impl NonlocalLayout {
             &u,
             &mut r,
             &mut Sink::Record(&mut entries),
-            false,
+            Tangent::Exact,
         );
         let diag_count = dim;
         let recorded = entries[diag_count..].to_vec();
@@ -212,7 +213,7 @@ impl NonlocalLayout {
         u: &[Real],
         r: &mut [Real],
         jac: Option<&mut [Real]>,
-        material: bool,
+        tangent: Tangent,
     ) -> NonlocalTotals {
         match jac {
             Some(j) => {
@@ -222,13 +223,13 @@ impl NonlocalLayout {
                     jac: j,
                     next: 0,
                 };
-                let t = self.assemble(scene, law, nl, list, kappa, u, r, &mut sink, material);
+                let t = self.assemble(scene, law, nl, list, kappa, u, r, &mut sink, tangent);
                 if let Sink::Scatter { next, .. } = sink {
                     debug_assert_eq!(next, self.slots.len());
                 }
                 t
             }
-            None => self.assemble(scene, law, nl, list, kappa, u, r, &mut Sink::None, material),
+            None => self.assemble(scene, law, nl, list, kappa, u, r, &mut Sink::None, tangent),
         }
     }
 
@@ -243,7 +244,7 @@ impl NonlocalLayout {
         u: &[Real],
         r: &mut [Real],
         sink: &mut Sink<'_>,
-        material: bool,
+        tangent: Tangent,
     ) -> NonlocalTotals {
         let off = self.offset;
         let x = |i: usize| Vec3::new(u[3 * i], u[3 * i + 1], u[3 * i + 2]);
@@ -305,11 +306,7 @@ impl NonlocalLayout {
                         r[3 * i + a] -= g.p * g.n[a];
                         r[3 * j + a] += g.p * g.n[a];
                     }
-                    let k = if material {
-                        g.n * g.n.transpose() * g.k
-                    } else {
-                        pair_tangent(&g.n, g.dist, g.p, g.k)
-                    };
+                    let k = pair_stiffness(tangent, &g.n, g.dist, g.p, g.k);
                     sink.block(3 * i, 3 * i, &k);
                     sink.block(3 * j, 3 * j, &k);
                     sink.block(3 * i, 3 * j, &(-k));
@@ -321,11 +318,7 @@ impl NonlocalLayout {
                     for a in 0..3 {
                         r[3 * i + a] -= g.p * g.n[a];
                     }
-                    let k = if material {
-                        g.n * g.n.transpose() * g.k
-                    } else {
-                        g.n * g.n.transpose() * g.k - g.hess * g.p
-                    };
+                    let k = wall_stiffness(tangent, &g.n, &g.hess, g.p, g.k);
                     sink.block(3 * i, 3 * i, &k);
                     sink.vec_col(3 * i, col_g, &(-g.n * g.k));
                 }

@@ -93,8 +93,22 @@ pub(crate) fn pair_tangent(n: &Vec3, r: Real, p: Real, k: Real) -> Mat3 {
     nn * k - (Mat3::identity() - nn) * (p / r)
 }
 
-fn material_tangent(n: &Vec3, k: Real) -> Mat3 {
-    n * n.transpose() * k
+/// The stiffness block of a particle-particle contact for the chosen tangent: the exact one
+/// of [`pair_tangent`], or its material part k n n^T.
+pub(crate) fn pair_stiffness(tangent: Tangent, n: &Vec3, r: Real, p: Real, k: Real) -> Mat3 {
+    match tangent {
+        Tangent::Exact | Tangent::Auto => pair_tangent(n, r, p, k),
+        Tangent::Material => n * n.transpose() * k,
+    }
+}
+
+/// The stiffness block of a particle-wall contact: k n n^T minus P times the Hessian of the
+/// wall's distance (exact), or k n n^T alone (material).
+pub(crate) fn wall_stiffness(tangent: Tangent, n: &Vec3, hess: &Mat3, p: Real, k: Real) -> Mat3 {
+    match tangent {
+        Tangent::Exact | Tangent::Auto => n * n.transpose() * k - hess * p,
+        Tangent::Material => n * n.transpose() * k,
+    }
 }
 
 /// Totals of one evaluation.
@@ -151,12 +165,7 @@ pub fn evaluate(
                     r[3 * j + a] += nf.force * n[a];
                 }
                 if let Some(jm) = jac.as_deref_mut() {
-                    let k = match tangent {
-                        Tangent::Exact | Tangent::Auto => {
-                            pair_tangent(&n, dist, nf.force, nf.stiffness)
-                        }
-                        Tangent::Material => material_tangent(&n, nf.stiffness),
-                    };
+                    let k = pair_stiffness(tangent, &n, dist, nf.force, nf.stiffness);
                     add_lower(jm, &layout.diag[i], &k);
                     add_lower(jm, &layout.diag[j], &k);
                     for (s, v) in layout.off[ci].iter().zip(k.transpose().iter()) {
@@ -179,13 +188,8 @@ pub fn evaluate(
                     r[3 * i + a] -= nf.force * nu[a];
                 }
                 if let Some(jm) = jac.as_deref_mut() {
-                    let k = match tangent {
-                        Tangent::Exact | Tangent::Auto => {
-                            nu * nu.transpose() * nf.stiffness
-                                - wall.distance_hessian(&xi) * nf.force
-                        }
-                        Tangent::Material => material_tangent(&nu, nf.stiffness),
-                    };
+                    let hess = wall.distance_hessian(&xi);
+                    let k = wall_stiffness(tangent, &nu, &hess, nf.force, nf.stiffness);
                     add_lower(jm, &layout.diag[i], &k);
                 }
             }

@@ -437,6 +437,52 @@ impl<'a> EquilibriumProblem<'a> {
     }
 }
 
+impl EquilibriumProblem<'_> {
+    /// Residual and, if asked, Jacobian with `tangent`, by the system's layout; returns
+    /// (energy, sum of contact forces, closed contacts, largest gamma-equation residual).
+    fn assemble(
+        &mut self,
+        u: &[Real],
+        r: &mut [Real],
+        jac: Option<&mut [Real]>,
+        tangent: Tangent,
+    ) -> (Option<Real>, Real, usize, Real) {
+        let s = self.sys;
+        match (&s.layout, &s.nonlocal) {
+            (_, Some(nl)) => {
+                let coupling = s.law.nonlocal().expect("per-particle law");
+                let t = nl.evaluate(
+                    &s.scene,
+                    s.law.as_ref(),
+                    coupling,
+                    &s.list,
+                    s.kappa(),
+                    u,
+                    r,
+                    jac,
+                    tangent,
+                );
+                self.last_clamped = t.clamped_particle.map(|p| (t.clamped, p));
+                (None, t.force_sum, t.closed, t.gamma_force_residual)
+            }
+            (Some(layout), None) => {
+                let t = pairwise::evaluate(
+                    &s.scene,
+                    s.law.as_ref(),
+                    &s.list,
+                    layout,
+                    tangent,
+                    u,
+                    r,
+                    jac,
+                );
+                (t.energy, t.force_sum, t.closed, 0.0)
+            }
+            (None, None) => unreachable!("a layout is built with the contacts"),
+        }
+    }
+}
+
 impl Problem for EquilibriumProblem<'_> {
     fn len(&self) -> usize {
         self.pattern.n()
@@ -465,40 +511,12 @@ impl Problem for EquilibriumProblem<'_> {
     }
 
     fn convexify(&mut self, u: &[Real], jacobian: &mut [Real]) -> bool {
-        let s = self.sys;
-        match (&s.layout, &s.nonlocal, s.config.tangent) {
-            (Some(layout), None, Tangent::Auto) => {
-                let mut r = vec![0.0; u.len()];
-                pairwise::evaluate(
-                    &s.scene,
-                    s.law.as_ref(),
-                    &s.list,
-                    layout,
-                    Tangent::Material,
-                    u,
-                    &mut r,
-                    Some(jacobian),
-                );
-                true
-            }
-            (_, Some(nl), Tangent::Auto) => {
-                let mut r = vec![0.0; u.len()];
-                let coupling = s.law.nonlocal().expect("per-particle law");
-                nl.evaluate(
-                    &s.scene,
-                    s.law.as_ref(),
-                    coupling,
-                    &s.list,
-                    s.kappa(),
-                    u,
-                    &mut r,
-                    Some(jacobian),
-                    true,
-                );
-                true
-            }
-            _ => false,
+        if self.sys.config.tangent != Tangent::Auto {
+            return false;
         }
+        let mut r = vec![0.0; u.len()];
+        self.assemble(u, &mut r, Some(jacobian), Tangent::Material);
+        true
     }
 
     fn outdated(&self, u: &[Real]) -> bool {
@@ -508,38 +526,7 @@ impl Problem for EquilibriumProblem<'_> {
     fn evaluate(&mut self, u: &[Real], r: &mut [Real], jac: Option<&mut [Real]>) -> Evaluation {
         let s = self.sys;
         let n3 = 3 * s.scene.len();
-        let (energy, force_sum, closed, gamma_force) = match (&s.layout, &s.nonlocal) {
-            (_, Some(nl)) => {
-                let coupling = s.law.nonlocal().expect("per-particle law");
-                let t = nl.evaluate(
-                    &s.scene,
-                    s.law.as_ref(),
-                    coupling,
-                    &s.list,
-                    s.kappa(),
-                    u,
-                    r,
-                    jac,
-                    s.config.tangent == Tangent::Material,
-                );
-                self.last_clamped = t.clamped_particle.map(|p| (t.clamped, p));
-                (None, t.force_sum, t.closed, t.gamma_force_residual)
-            }
-            (Some(layout), None) => {
-                let t = pairwise::evaluate(
-                    &s.scene,
-                    s.law.as_ref(),
-                    &s.list,
-                    layout,
-                    s.config.tangent,
-                    u,
-                    r,
-                    jac,
-                );
-                (t.energy, t.force_sum, t.closed, 0.0)
-            }
-            (None, None) => unreachable!("a layout is built with the contacts"),
-        };
+        let (energy, force_sum, closed, gamma_force) = self.assemble(u, r, jac, s.config.tangent);
         let max_imbalance = r[..n3]
             .chunks(3)
             .map(|c| (c[0] * c[0] + c[1] * c[1] + c[2] * c[2]).sqrt())
