@@ -125,14 +125,7 @@ fn cluster(law: Box<dyn ContactLaw>, lid: Real) -> System {
         materials,
         walls,
     };
-    System::new(
-        scene,
-        law,
-        SystemConfig {
-            neighbour_margin: 0.5,
-            ..Default::default()
-        },
-    )
+    wide_margin_system(scene, law)
 }
 
 fn check_tangent(sys: &System) {
@@ -209,14 +202,7 @@ fn boxed(law: Box<dyn ContactLaw>) -> System {
         materials,
         walls,
     };
-    System::new(
-        scene,
-        law,
-        SystemConfig {
-            neighbour_margin: 0.5,
-            ..Default::default()
-        },
-    )
+    wide_margin_system(scene, law)
 }
 
 #[test]
@@ -256,4 +242,16 @@ fn solve_nonlocal_and_hertz(nonlocal: &mut System, hertz: &mut System) {
     assert!(nl.outcome.converged(), "nonlocal: {:?}", nl.outcome.status);
     let hz = hertz.solve(&Newton::default(), &mut FaerCholesky::default());
     assert!(hz.outcome.converged(), "hertz: {:?}", hz.outcome.status);
+}
+
+/// A system whose neighbour list holds every pair within half a radius.
+fn wide_margin_system(scene: Scene, law: Box<dyn ContactLaw>) -> System {
+    System::new(
+        scene,
+        law,
+        SystemConfig {
+            neighbour_margin: 0.5,
+            ..Default::default()
+        },
+    )
 }
