@@ -188,7 +188,8 @@ pub fn run(
     };
     let newton = cfg.solver.newton(coupling);
     let force_floor = cfg.solver.tolerance.absolute * system.scene.force_scale();
-    let jam_threshold = 1e4 * force_floor;
+    // Jamming onset: the first step the protocol also counts as loaded.
+    let jam_threshold = die::LOADED_OVER_FLOOR * force_floor;
     let rd = bed.die_radius;
 
     let bar = if progress {
