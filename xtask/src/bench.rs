@@ -56,7 +56,7 @@ pub fn bench(config: &Path, root: &Path, command: &str) -> Result<(PathBuf, Stri
         .rows
         .iter()
         .map(|r| {
-            json!({"step": r.step, "rho": r.rho, "newton_iters": r.newton_iters,
+            json!({"step": r.step, "rho": r.rho, "newton_iters": r.newton_iters, "relax_iters": r.relax_iters,
                    "substeps": r.substeps, "wall_s": r.wall_s})
         })
         .collect();
@@ -73,11 +73,13 @@ pub fn bench(config: &Path, root: &Path, command: &str) -> Result<(PathBuf, Stri
         "steps_planned": res.summary.steps,
         "rho_max": rho_max,
         "newton_iters_total": res.summary.newton_iters_total,
+        "relax_iters_total": res.summary.relax_iters_total,
         "cutbacks": res.summary.cutbacks,
         "stopped": serde_json::to_value(&res.summary.stopped)?,
         "phases_s": {
             "packing": t["packing_s"],
             "neighbour_search": t["neighbour_s"],
+            "relaxation": t["relax_s"],
             "law_evaluation_and_assembly": t["evaluate_s"],
             "factorisation": t["factor_s"],
             "linear_solve": t["solve_s"],
@@ -90,11 +92,12 @@ pub fn bench(config: &Path, root: &Path, command: &str) -> Result<(PathBuf, Stri
     let path = root.join("target/bench").join(format!("{name}.json"));
     grainpress_io::write_json(&path, &record)?;
     let line = format!(
-        "{name}: {} spheres, {} of {} steps to rho {rho_max:.4}, {wall_s:.1} s, {} Newton iterations, {} cut-backs, peak RSS {:.0} MiB",
+        "{name}: {} spheres, {} of {} steps to rho {rho_max:.4}, {wall_s:.1} s, {} Newton iterations, {} relaxation iterations, {} cut-backs, peak RSS {:.0} MiB",
         summary["n_particles"],
         res.summary.steps_done,
         res.summary.steps,
         res.summary.newton_iters_total,
+        res.summary.relax_iters_total,
         res.summary.cutbacks,
         summary["peak_rss_bytes"].as_f64().unwrap_or(0.0) / (1024.0 * 1024.0)
     );

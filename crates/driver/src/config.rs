@@ -17,7 +17,7 @@ use anyhow::{Context, Result, bail};
 use grainpress_contact::{Coupling, LawSpec};
 use grainpress_core::{Material, Real};
 use grainpress_loading::die::DieCompaction;
-use grainpress_model::{SystemConfig, Tangent, Tolerance};
+use grainpress_model::{RelaxConfig, SystemConfig, Tangent, Tolerance};
 use grainpress_packing::DepositionConfig;
 use grainpress_solver::{Backtracking, Damping, Newton, NewtonConfig};
 use serde::{Deserialize, Serialize};
@@ -104,6 +104,8 @@ pub struct SolverSection {
     /// Jacobian. Default: 1000 for laws coupling per particle (their LU factorisation cannot
     /// tell an indefinite tangent), never for pairwise laws (Cholesky falls back by itself).
     pub convex_above: Option<Real>,
+    /// Relaxation sweeps before each Newton solve (pairwise laws).
+    pub relax: RelaxConfig,
 }
 
 impl Default for SolverSection {
@@ -119,6 +121,7 @@ impl Default for SolverSection {
             linear: LinearKind::Auto,
             tangent: s.tangent,
             convex_above: None,
+            relax: s.relax,
         }
     }
 }
@@ -130,6 +133,7 @@ impl SolverSection {
             tolerance: self.tolerance,
             neighbour_margin: self.neighbour_margin,
             tangent: self.tangent,
+            relax: self.relax,
         }
     }
 

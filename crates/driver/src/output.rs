@@ -63,6 +63,8 @@ pub struct StepRow {
     pub converged: bool,
     /// Wall time of the step (s).
     pub wall_s: f64,
+    /// FIRE relaxation iterations spent on the step (all sub-steps).
+    pub relax_iters: usize,
 }
 
 impl OutputDir {

@@ -83,6 +83,8 @@ pub struct Timing {
     pub packing_s: f64,
     /// Neighbour search.
     pub neighbour_s: f64,
+    /// FIRE relaxation before Newton.
+    pub relax_s: f64,
     /// Law evaluation and assembly at accepted points.
     pub evaluate_s: f64,
     /// Law evaluation and assembly at line-search trial points.
@@ -100,6 +102,7 @@ struct StepSummary {
     step: usize,
     rho: Real,
     newton_iters: usize,
+    relax_iters: usize,
     substeps: usize,
     final_error: Real,
     rebuilds: usize,
@@ -279,11 +282,13 @@ pub fn run(
                 substeps: rec.substeps,
                 converged: true,
                 wall_s: t_step.elapsed().as_secs_f64(),
+                relax_iters: rec.relax_iters,
             });
             steps.push(StepSummary {
                 step: rec.step,
                 rho: rec.rho,
                 newton_iters: rec.newton_iters,
+                relax_iters: rec.relax_iters,
                 substeps: rec.substeps,
                 final_error: rec.final_error,
                 rebuilds: rec.rebuilds,
@@ -344,6 +349,7 @@ pub fn run(
 
     let c = &system.counters;
     timing.neighbour_s = c.neighbour_s;
+    timing.relax_s = c.relax_s;
     timing.evaluate_s = c.newton.evaluate_s;
     timing.line_search_s = c.newton.line_search_s;
     timing.factor_s = c.newton.factor_s;
@@ -378,8 +384,8 @@ pub fn report(res: &RunResult, out: &Path) -> String {
     use std::fmt::Write;
     let _ = writeln!(
         t,
-        "die compaction: {}/{} steps, {} Newton iterations, {} step cuts",
-        s.steps_done, s.steps, s.newton_iters_total, s.cutbacks
+        "die compaction: {}/{} steps, {} Newton iterations, {} relaxation iterations, {} step cuts",
+        s.steps_done, s.steps, s.newton_iters_total, s.relax_iters_total, s.cutbacks
     );
     if let Some(last) = res.rows.last() {
         let worst = res

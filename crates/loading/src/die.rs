@@ -158,6 +158,8 @@ pub struct StepRecord {
     pub rho: Real,
     /// Newton iterations spent on this step, including cut sub-steps and failed attempts.
     pub newton_iters: usize,
+    /// FIRE relaxation iterations spent on this step, likewise.
+    pub relax_iters: usize,
     /// Number of sub-steps the step was cut into (1 = not cut).
     pub substeps: usize,
     /// Convergence measure at the end (<= 1 converged).
@@ -194,6 +196,8 @@ pub struct DieSummary {
     pub rho0: Real,
     /// Total Newton iterations.
     pub newton_iters_total: usize,
+    /// Total FIRE relaxation iterations.
+    pub relax_iters_total: usize,
     /// Load-step cuts in total.
     pub cutbacks: usize,
     /// Set when the run stopped early; the system then holds the last converged state.
@@ -221,6 +225,7 @@ where
         h0,
         rho0: relative_density(&system.scene, h0),
         newton_iters_total: 0,
+        relax_iters_total: 0,
         cutbacks: 0,
         stopped: None,
     };
@@ -241,6 +246,7 @@ where
         let h_target = h0 - dh * step as Real;
         let saved = system.save_state();
         let mut iters = 0;
+        let mut relax_iters = 0;
         let mut rebuilds = 0;
         let mut cuts = 0;
         let mut done: Option<(usize, SolveReport)> = None;
@@ -264,6 +270,7 @@ where
                 let before = system.scene.centers.clone();
                 let rep = system.solve(newton, linear);
                 iters += rep.iterations;
+                relax_iters += rep.relax_iterations;
                 rebuilds += rep.rebuilds;
                 if !rep.outcome.converged() {
                     ok = false;
@@ -302,6 +309,7 @@ where
             }
         }
         summary.newton_iters_total += iters;
+        summary.relax_iters_total += relax_iters;
         match done {
             Some((parts, rep)) => {
                 loaded = is_loaded(system);
@@ -312,6 +320,7 @@ where
                     height: h_target,
                     rho: relative_density(&system.scene, h_target),
                     newton_iters: iters,
+                    relax_iters,
                     substeps: parts,
                     final_error: rep.outcome.final_error(),
                     rebuilds,

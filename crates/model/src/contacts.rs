@@ -122,6 +122,11 @@ impl ContactList {
         2.0 * dx > 0.9 * self.margin
     }
 
+    /// [`ContactList::is_stale_at`] for positions given as points.
+    pub fn is_stale_for(&self, centers: &[Vec3]) -> bool {
+        2.0 * self.drift(centers.iter().copied()) > 0.9 * self.margin
+    }
+
     /// Largest distance of a particle from where it was at `build`.
     fn drift(&self, centers: impl Iterator<Item = Vec3>) -> Real {
         self.ref_centers

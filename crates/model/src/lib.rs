@@ -11,10 +11,12 @@
 pub mod contacts;
 pub mod nonlocal;
 pub mod pairwise;
+pub mod relax;
 pub mod scene;
 pub mod system;
 
 pub use contacts::{Contact, ContactList, Other};
+pub use relax::RelaxConfig;
 pub use scene::Scene;
 pub use system::{
     ContactState, SolveReport, State, System, SystemConfig, SystemCounters, Tangent, Tolerance,

@@ -15,6 +15,7 @@ use serde::{Deserialize, Serialize};
 use crate::contacts::{ContactList, Other};
 use crate::nonlocal::NonlocalLayout;
 use crate::pairwise::{self, PairwiseLayout};
+use crate::relax::{Fire, RelaxConfig, Stop};
 use crate::scene::Scene;
 
 /// When an equilibrium counts as reached.
@@ -65,6 +66,8 @@ pub struct SystemConfig {
     pub neighbour_margin: Real,
     /// Jacobian used by Newton for pairwise laws.
     pub tangent: Tangent,
+    /// FIRE relaxation before each Newton solve (pairwise laws).
+    pub relax: RelaxConfig,
 }
 
 impl Default for SystemConfig {
@@ -73,6 +76,7 @@ impl Default for SystemConfig {
             tolerance: Tolerance::default(),
             neighbour_margin: 0.15,
             tangent: Tangent::default(),
+            relax: RelaxConfig::default(),
         }
     }
 }
@@ -86,6 +90,10 @@ pub struct SystemCounters {
     pub neighbour_s: f64,
     /// Newton phase times.
     pub newton: PhaseTimes,
+    /// FIRE iterations before Newton.
+    pub relax_iterations: u64,
+    /// Seconds in FIRE relaxation.
+    pub relax_s: f64,
 }
 
 /// The result of [`System::solve`].
@@ -97,6 +105,8 @@ pub struct SolveReport {
     pub iterations: usize,
     /// Times the neighbour list was rebuilt because bodies moved during the solve.
     pub rebuilds: usize,
+    /// FIRE iterations made before Newton.
+    pub relax_iterations: usize,
 }
 
 /// A scene with its law and contacts, ready to be solved for static equilibrium.
@@ -303,6 +313,7 @@ impl System {
         let mut rebuilds = 0;
         let mut iterations = 0;
         self.refresh_contacts();
+        let mut relax_iterations = self.relax(&mut rebuilds);
         loop {
             let mut u = self.positions();
             let outcome = {
@@ -334,12 +345,68 @@ impl System {
                     outcome,
                     iterations,
                     rebuilds,
+                    relax_iterations,
                 };
             }
             rebuilds += 1;
+            // The bodies moved far: a rearrangement, which relaxation does far more cheaply
+            // than damped Newton steps cut to the trust region.
+            relax_iterations += self.relax(&mut rebuilds);
         }
     }
 
+    /// FIRE relaxation (pairwise laws) from the current positions, rebuilding the contacts
+    /// as the particles move; returns the iterations made.
+    fn relax(&mut self, rebuilds: &mut usize) -> usize {
+        let cfg = self.config.relax;
+        if cfg.max_iterations == 0 || self.nonlocal.is_some() {
+            return 0;
+        }
+        let t = Instant::now();
+        let mut fire = Fire::new(self.scene.len());
+        let mut u = vec![0.0; 3 * self.scene.len()];
+        let mut r = vec![0.0; u.len()];
+        loop {
+            let mut centers = self.scene.centers.clone();
+            let trust = STEP_LIMIT_OF_MARGIN * self.list.margin();
+            let stop = {
+                let mut p = EquilibriumProblem::new(self);
+                let mut error = |c: &[Vec3]| {
+                    for (k, x) in c.iter().enumerate() {
+                        u[3 * k..3 * k + 3].copy_from_slice(x.as_slice());
+                    }
+                    let (e, loaded) = p.measure(&u, &mut r, None);
+                    (e.error, loaded)
+                };
+                let list = &self.list;
+                fire.run(
+                    &self.scene,
+                    self.law.as_ref(),
+                    list,
+                    &mut centers,
+                    &cfg,
+                    trust,
+                    &mut error,
+                    &|c: &[Vec3]| list.is_stale_for(c),
+                )
+            };
+            self.scene.centers = centers;
+            if stop != Stop::Stale {
+                break;
+            }
+            self.rebuild();
+            *rebuilds += 1;
+        }
+        tracing::debug!(
+            iterations = fire.iterations,
+            first = fire.errors[0],
+            last = fire.errors[fire.errors.len() - 1],
+            "relaxation"
+        );
+        self.counters.relax_iterations += fire.iterations as u64;
+        self.counters.relax_s += t.elapsed().as_secs_f64();
+        fire.iterations
+    }
     /// The equilibrium problem at the current contacts, as the solver sees it (for external
     /// solvers and tangent checks). Unknowns: the centres, flattened (x0, y0, z0, x1, ...).
     pub fn problem(&self) -> impl Problem + '_ {
@@ -524,6 +591,19 @@ impl Problem for EquilibriumProblem<'_> {
     }
 
     fn evaluate(&mut self, u: &[Real], r: &mut [Real], jac: Option<&mut [Real]>) -> Evaluation {
+        self.measure(u, r, jac).0
+    }
+}
+
+impl EquilibriumProblem<'_> {
+    /// [`Problem::evaluate`], and whether the tolerance is the relative one (the bed
+    /// carries load) rather than the absolute floor.
+    fn measure(
+        &mut self,
+        u: &[Real],
+        r: &mut [Real],
+        jac: Option<&mut [Real]>,
+    ) -> (Evaluation, bool) {
         let s = self.sys;
         let n3 = 3 * s.scene.len();
         let (energy, force_sum, closed, gamma_force) = self.assemble(u, r, jac, s.config.tangent);
@@ -536,10 +616,14 @@ impl Problem for EquilibriumProblem<'_> {
         } else {
             0.0
         };
-        let tol = (s.config.tolerance.relative * mean).max(self.force_floor);
-        Evaluation {
-            energy,
-            error: max_imbalance.max(gamma_force) / tol,
-        }
+        let relative = s.config.tolerance.relative * mean;
+        let tol = relative.max(self.force_floor);
+        (
+            Evaluation {
+                energy,
+                error: max_imbalance.max(gamma_force) / tol,
+            },
+            relative > self.force_floor,
+        )
     }
 }

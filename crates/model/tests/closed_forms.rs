@@ -70,11 +70,15 @@ fn sphere_between_two_plates_follows_hertz() {
             Wall::plane("bottom", Vec3::new(0.0, 0.0, d), Vec3::z()),
             Wall::plane("top", Vec3::new(0.0, 0.0, 2.0 * R - d), -Vec3::z()),
         ];
-        // Start off-centre: the solver must bring it back.
+        // Start off-centre: the solver must bring it back. At d/R = 1e-4 the force is
+        // 1e-6 E* R^2, so the default floor (1e-12 E* R^2) would allow a 1e-6 relative
+        // error; lower it so the relative tolerance governs what is checked.
+        let mut config = SystemConfig::default();
+        config.tolerance.absolute = 1e-20;
         let mut sys = System::new(
             scene(vec![Vec3::new(0.0, 0.0, R + 0.3 * d)], walls),
             Box::new(Hertz),
-            SystemConfig::default(),
+            config,
         );
         solve(&mut sys);
         let p = wall_force(&sys, "top");

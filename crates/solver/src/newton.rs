@@ -295,6 +295,8 @@ impl<L: LineSearch> Newton<L> {
             let merit0 = ev.energy.unwrap_or_else(|| 0.5 * dot(&r, &r));
             let rnorm0 = norm(&r);
             let mut convexified = ev.error > cfg.convex_above && problem.convexify(u, &mut jac);
+            // Accepted step length and the step limit it was taken under, for the log.
+            let taken: (Real, Real);
             if convexified {
                 out.convexified += 1;
             }
@@ -379,8 +381,9 @@ impl<L: LineSearch> Newton<L> {
                 );
                 times.line_search_s += t.elapsed().as_secs_f64();
                 match (res, last) {
-                    (Ok((_alpha, rejected)), Some(e)) => {
+                    (Ok((alpha, rejected)), Some(e)) => {
                         out.backtracks += rejected;
+                        taken = (alpha, limit);
                         u.copy_from_slice(&u_t);
                         std::mem::swap(&mut r, &mut r_t);
                         std::mem::swap(&mut jac, &mut jac_t);
@@ -408,7 +411,15 @@ impl<L: LineSearch> Newton<L> {
             out.residual_norms.push(norm(&r));
             out.iterations = it;
             lambda = (lambda / cfg.damping.decrease).max(cfg.damping.min);
-            tracing::debug!(iteration = it, error = ev.error, lambda, "newton");
+            tracing::debug!(
+                iteration = it,
+                error = ev.error,
+                lambda,
+                alpha = taken.0,
+                limit = taken.1,
+                convexified,
+                "newton"
+            );
             if ev.error > 1.0 && problem.outdated(u) {
                 out.status = Status::Outdated;
                 break;

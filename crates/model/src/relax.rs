@@ -1,0 +1,267 @@
+//! Inertial relaxation (FIRE) of a pairwise-law system, run before Newton.
+//!
+//! Below and near jamming the bed is floppy: the Jacobian has zero and near-zero modes, the
+//! damped Newton step is dominated by them and must be cut to the trust region as a whole,
+//! and a load step costs hundreds of factorisations. FIRE (the fast inertial relaxation
+//! engine of Bitzek et al., Phys. Rev. Lett. 97 (2006) 170201) minimises the same energy
+//! with damped dynamics that only ever need the forces: it reaches the tolerance of most
+//! load steps by itself, jammed or not, at the cost of a force evaluation per iteration,
+//! and hands the others, with the large rearrangements done, to Newton. Each particle's
+//! mass is the summed normal stiffness of its contacts, so one time unit is about a period
+//! of its stiffest vibration whatever the load.
+
+use grainpress_contact::ContactLaw;
+use grainpress_core::{Real, Vec3};
+use serde::{Deserialize, Serialize};
+
+use crate::contacts::{ContactList, Other};
+use crate::scene::Scene;
+
+/// Settings of the relaxation run before each Newton solve (pairwise laws).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RelaxConfig {
+    /// Largest number of FIRE iterations per solve (0 disables relaxation).
+    pub max_iterations: usize,
+    /// Newton takes over once the error has not fallen below `min_reduction` times its
+    /// value `window` iterations earlier (the relaxation has stopped paying).
+    pub window: usize,
+    /// See `window`.
+    pub min_reduction: Real,
+    /// Once the bed carries load, FIRE hands over to Newton when the error (in tolerances)
+    /// is at most this: Newton, converging quadratically from there, lands far inside the
+    /// tolerance in a few iterations, where FIRE, converging linearly, would stop at its
+    /// edge. A bed without load (the absolute floor governs) is relaxed to the tolerance.
+    pub handover: Real,
+}
+
+impl Default for RelaxConfig {
+    fn default() -> Self {
+        Self {
+            max_iterations: 50_000,
+            window: 2_000,
+            min_reduction: 1.0,
+            handover: 1e3,
+        }
+    }
+}
+
+/// Iterations between two evaluations of the convergence measure.
+const CHECK_EVERY: usize = 10;
+
+// FIRE parameters of Bitzek et al. (2006), with the time step in units of the stiffest
+// vibration period of each particle.
+const DT_START: Real = 0.1;
+const DT_MAX: Real = 0.5;
+const N_MIN: usize = 5;
+const F_INC: Real = 1.1;
+const F_DEC: Real = 0.5;
+const ALPHA_START: Real = 0.1;
+const F_ALPHA: Real = 0.99;
+
+/// FIRE's state, kept across neighbour-list rebuilds within one solve.
+#[derive(Clone, Debug)]
+pub(crate) struct Fire {
+    velocity: Vec<Vec3>,
+    force: Vec<Vec3>,
+    stiffness: Vec<Real>,
+    dt: Real,
+    alpha: Real,
+    positive: usize,
+    /// Iterations made.
+    pub iterations: usize,
+    /// The convergence measure at each check.
+    pub errors: Vec<Real>,
+}
+
+/// Why a relaxation run stopped.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum Stop {
+    /// The error reached the hand-over level.
+    Converged,
+    /// No progress over the window, or the iteration budget spent: Newton's turn.
+    Stalled,
+    /// The particles moved far enough for the neighbour list to go stale: rebuild, resume.
+    Stale,
+}
+
+impl Fire {
+    pub(crate) fn new(n: usize) -> Self {
+        Self {
+            velocity: vec![Vec3::zeros(); n],
+            force: vec![Vec3::zeros(); n],
+            stiffness: vec![0.0; n],
+            dt: DT_START,
+            alpha: ALPHA_START,
+            positive: 0,
+            iterations: 0,
+            errors: Vec::new(),
+        }
+    }
+
+    /// Iterates on `centers` (in place) until [`Stop`]. `error(centers)` is the solver's
+    /// convergence measure and whether the bed carries load, `stale(centers)` tells when
+    /// the list no longer covers the positions; no particle moves more than `trust` per
+    /// iteration.
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn run(
+        &mut self,
+        scene: &Scene,
+        law: &dyn ContactLaw,
+        list: &ContactList,
+        centers: &mut [Vec3],
+        cfg: &RelaxConfig,
+        trust: Real,
+        error: &mut dyn FnMut(&[Vec3]) -> (Real, bool),
+        stale: &dyn Fn(&[Vec3]) -> bool,
+    ) -> Stop {
+        let mut check = |fire: &mut Self, centers: &[Vec3]| {
+            let (e, loaded) = error(centers);
+            fire.errors.push(e);
+            e <= 1.0 || (loaded && e <= cfg.handover)
+        };
+        let window = (cfg.window / CHECK_EVERY).max(1);
+        if check(self, centers) {
+            return Stop::Converged;
+        }
+        loop {
+            if self.iterations >= cfg.max_iterations {
+                return Stop::Stalled;
+            }
+            self.step(scene, law, list, centers, trust);
+            if self.iterations.is_multiple_of(CHECK_EVERY) {
+                if check(self, centers) {
+                    return Stop::Converged;
+                }
+                let m = self.errors.len() - 1;
+                if m >= window && !(self.errors[m] < cfg.min_reduction * self.errors[m - window]) {
+                    return Stop::Stalled;
+                }
+                if stale(centers) {
+                    return Stop::Stale;
+                }
+            }
+        }
+    }
+
+    /// One FIRE iteration: mix the velocity towards the force, or stop and restart when
+    /// the power turns negative; then a semi-implicit Euler step.
+    fn step(
+        &mut self,
+        scene: &Scene,
+        law: &dyn ContactLaw,
+        list: &ContactList,
+        centers: &mut [Vec3],
+        trust: Real,
+    ) {
+        forces(
+            scene,
+            law,
+            list,
+            centers,
+            &mut self.force,
+            &mut self.stiffness,
+        );
+        self.iterations += 1;
+        let kmax = self.stiffness.iter().copied().fold(0.0, Real::max);
+        if kmax == 0.0 {
+            return;
+        }
+        // Particles without closed contacts feel no force; their mass only needs to be
+        // positive.
+        let kmin = 1e-6 * kmax;
+        let power: Real = self
+            .force
+            .iter()
+            .zip(&self.velocity)
+            .map(|(f, v)| f.dot(v))
+            .sum();
+        if power > 0.0 {
+            let vn = self
+                .velocity
+                .iter()
+                .map(|v| v.norm_squared())
+                .sum::<Real>()
+                .sqrt();
+            let fnorm = self
+                .force
+                .iter()
+                .map(|f| f.norm_squared())
+                .sum::<Real>()
+                .sqrt();
+            let mix = self.alpha * vn / fnorm.max(Real::MIN_POSITIVE);
+            for (v, f) in self.velocity.iter_mut().zip(&self.force) {
+                *v = *v * (1.0 - self.alpha) + f * mix;
+            }
+            self.positive += 1;
+            if self.positive > N_MIN {
+                self.dt = (self.dt * F_INC).min(DT_MAX);
+                self.alpha *= F_ALPHA;
+            }
+        } else {
+            self.velocity.iter_mut().for_each(|v| *v = Vec3::zeros());
+            self.dt *= F_DEC;
+            self.alpha = ALPHA_START;
+            self.positive = 0;
+        }
+        let dt = self.dt;
+        for ((x, v), (f, k)) in centers
+            .iter_mut()
+            .zip(self.velocity.iter_mut())
+            .zip(self.force.iter().zip(&self.stiffness))
+        {
+            *v += f * (dt / k.max(kmin));
+            let mut dx = *v * dt;
+            let len = dx.norm();
+            if len > trust {
+                dx *= trust / len;
+                *v *= trust / len;
+            }
+            *x += dx;
+        }
+    }
+}
+
+/// Net contact force on each particle and the sum of the normal stiffnesses of its contacts.
+fn forces(
+    scene: &Scene,
+    law: &dyn ContactLaw,
+    list: &ContactList,
+    centers: &[Vec3],
+    force: &mut [Vec3],
+    stiffness: &mut [Real],
+) {
+    force.iter_mut().for_each(|f| *f = Vec3::zeros());
+    stiffness.iter_mut().for_each(|k| *k = 0.0);
+    for c in &list.contacts {
+        let i = c.i as usize;
+        let xi = centers[i];
+        match c.other {
+            Other::Particle(j) => {
+                let j = j as usize;
+                let d = xi - centers[j];
+                let dist = d.norm();
+                let h = scene.radii[i] + scene.radii[j] - dist;
+                if h <= 0.0 || dist == 0.0 {
+                    continue;
+                }
+                let nf = law.normal_force(&c.pair, h);
+                let f = d * (nf.force / dist);
+                force[i] += f;
+                force[j] -= f;
+                stiffness[i] += nf.stiffness;
+                stiffness[j] += nf.stiffness;
+            }
+            Other::Wall(w) => {
+                let wall = &scene.walls[w as usize];
+                let h = scene.radii[i] - wall.signed_distance(&xi);
+                if h <= 0.0 {
+                    continue;
+                }
+                let nf = law.normal_force(&c.pair, h);
+                force[i] += wall.normal_at(&xi) * nf.force;
+                stiffness[i] += nf.stiffness;
+            }
+        }
+    }
+}

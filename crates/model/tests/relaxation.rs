@@ -1,0 +1,140 @@
+//! The FIRE relaxation that runs before Newton for pairwise laws: it must relax an
+//! unloaded bed by itself, hand a loaded one to Newton close enough for a few quadratic
+//! iterations, and reach the same equilibrium as Newton alone.
+
+use grainpress_core::{Material, Real, Vec3};
+use grainpress_geom::Wall;
+use grainpress_law_hertz::Hertz;
+use grainpress_model::{RelaxConfig, Scene, SolveReport, System, SystemConfig};
+use grainpress_solver::{Backtracking, FaerCholesky, Newton};
+
+const R: Real = 1.25e-4;
+const MAT: Material = Material {
+    young_modulus: 7e9,
+    poisson_ratio: 0.35,
+};
+
+fn system(centers: Vec<Vec3>, walls: Vec<Wall>, relax: RelaxConfig) -> System {
+    let n = centers.len();
+    let scene = Scene {
+        centers,
+        radii: vec![R; n],
+        materials: vec![MAT; n],
+        walls,
+    };
+    let config = SystemConfig {
+        relax,
+        ..Default::default()
+    };
+    System::new(scene, Box::new(Hertz), config)
+}
+
+fn solve(sys: &mut System) -> SolveReport {
+    let rep = sys.solve(
+        &Newton::<Backtracking>::default(),
+        &mut FaerCholesky::default(),
+    );
+    assert!(rep.outcome.converged(), "{:?}", rep.outcome);
+    rep
+}
+
+fn off() -> RelaxConfig {
+    RelaxConfig {
+        max_iterations: 0,
+        ..Default::default()
+    }
+}
+
+/// Overlaps of every pair, in radii.
+fn worst_overlap(sys: &System) -> Real {
+    let c = &sys.scene.centers;
+    let mut worst: Real = 0.0;
+    for i in 0..c.len() {
+        for j in i + 1..c.len() {
+            worst = worst.max((2.0 * R - (c[i] - c[j]).norm()) / R);
+        }
+    }
+    worst
+}
+
+#[test]
+fn an_unloaded_cluster_is_relaxed_without_newton() {
+    // Five spheres overlapping by up to 5 % of a radius, nothing holding them: the only
+    // equilibria are overlap-free (zero-energy modes everywhere), where Newton alone needs
+    // damping and trust-region cuts.
+    let centers = vec![
+        Vec3::new(0.0, 0.0, 0.0),
+        Vec3::new(1.95 * R, 0.0, 0.0),
+        Vec3::new(3.9 * R, 0.1 * R, 0.0),
+        Vec3::new(1.0 * R, 1.7 * R, 0.0),
+        Vec3::new(1.0 * R, 0.6 * R, 1.6 * R),
+    ];
+    let mut sys = system(centers, vec![], RelaxConfig::default());
+    let rep = solve(&mut sys);
+    assert_eq!(rep.iterations, 0, "Newton was needed: {rep:?}");
+    assert!(rep.relax_iterations > 0);
+    // The absolute floor, 1e-12 E* R^2, is an overlap of about 1e-8 R for Hertz.
+    assert!(worst_overlap(&sys) < 1e-7, "{}", worst_overlap(&sys));
+}
+
+/// Eight spheres in a 2x2x2 simple-cubic block squeezed by six planes, started off their
+/// places: a loaded equilibrium, unique, with every wall contact carrying the same force.
+fn block(relax: RelaxConfig) -> (System, SolveReport) {
+    let d = 0.02 * R;
+    let half = 2.0 * R - d;
+    let mut centers = Vec::new();
+    for (k, (a, b, c)) in [
+        (-1.0, -1.0, -1.0),
+        (1.0, -1.0, -1.0),
+        (-1.0, 1.0, -1.0),
+        (1.0, 1.0, -1.0),
+        (-1.0, -1.0, 1.0),
+        (1.0, -1.0, 1.0),
+        (-1.0, 1.0, 1.0),
+        (1.0, 1.0, 1.0),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let wobble = 0.01 * R * ((k as Real * 1.7).sin());
+        centers.push(Vec3::new(
+            a * R + wobble,
+            b * R - wobble,
+            c * R + 0.5 * wobble,
+        ));
+    }
+    let walls = vec![
+        Wall::plane("x-", Vec3::new(-half, 0.0, 0.0), Vec3::x()),
+        Wall::plane("x+", Vec3::new(half, 0.0, 0.0), -Vec3::x()),
+        Wall::plane("y-", Vec3::new(0.0, -half, 0.0), Vec3::y()),
+        Wall::plane("y+", Vec3::new(0.0, half, 0.0), -Vec3::y()),
+        Wall::plane("z-", Vec3::new(0.0, 0.0, -half), Vec3::z()),
+        Wall::plane("z+", Vec3::new(0.0, 0.0, half), -Vec3::z()),
+    ];
+    let mut sys = system(centers, walls, relax);
+    let rep = solve(&mut sys);
+    (sys, rep)
+}
+
+#[test]
+fn a_loaded_block_is_handed_to_newton_and_matches_newton_alone() {
+    let (with, rep) = block(RelaxConfig::default());
+    let (without, rep0) = block(off());
+    assert!(rep.relax_iterations > 0 && rep0.relax_iterations == 0);
+    // Handed over inside Newton's quadratic range: a few iterations at most.
+    assert!(rep.iterations <= 6, "{rep:?}");
+    for (a, b) in with.scene.centers.iter().zip(&without.scene.centers) {
+        assert!((a - b).norm() <= 1e-12 * R, "{a} vs {b}");
+    }
+    // By symmetry all 24 wall contacts carry one force and all 12 pair contacts another.
+    let states = with.contact_states();
+    let wall: Vec<Real> = states
+        .iter()
+        .filter(|c| matches!(c.other, grainpress_model::Other::Wall(_)))
+        .map(|c| c.force)
+        .collect();
+    assert_eq!((wall.len(), states.len() - wall.len()), (24, 12));
+    for f in &wall {
+        assert!((f - wall[0]).abs() <= 1e-8 * wall[0], "{f} vs {}", wall[0]);
+    }
+}
