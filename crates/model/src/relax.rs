@@ -134,7 +134,9 @@ impl Fire {
                     return Stop::Converged;
                 }
                 let m = self.errors.len() - 1;
-                if m >= window && !(self.errors[m] < cfg.min_reduction * self.errors[m - window]) {
+                let progressed =
+                    m < window || self.errors[m] < cfg.min_reduction * self.errors[m - window];
+                if !progressed {
                     return Stop::Stalled;
                 }
                 if stale(centers) {

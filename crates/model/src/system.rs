@@ -314,6 +314,7 @@ impl System {
         let mut iterations = 0;
         self.refresh_contacts();
         let mut relax_iterations = self.relax(&mut rebuilds);
+        let mut stagnations = 0;
         loop {
             let mut u = self.positions();
             let outcome = {
@@ -337,6 +338,18 @@ impl System {
             iterations += outcome.iterations;
             self.set_positions(&u);
             // Resume after a rebuild while the iterations spent stay within one solve's budget.
+            let within = iterations < newton.config.max_iterations && rebuilds < MAX_REBUILDS;
+            // Newton stagnating in a rearranging bed: back to relaxation, a few times.
+            if within
+                && outcome.status == Status::Stagnated
+                && stagnations < MAX_STAGNATION_RELAXATIONS
+                && self.relaxes()
+            {
+                self.refresh_contacts();
+                relax_iterations += self.relax(&mut rebuilds);
+                stagnations += 1;
+                continue;
+            }
             let resumable = outcome.converged()
                 || (outcome.status == Status::Outdated
                     && iterations < newton.config.max_iterations);
@@ -355,11 +368,16 @@ impl System {
         }
     }
 
+    /// True when solves start with FIRE relaxation (pairwise laws, not disabled).
+    fn relaxes(&self) -> bool {
+        self.config.relax.max_iterations > 0 && self.nonlocal.is_none()
+    }
+
     /// FIRE relaxation (pairwise laws) from the current positions, rebuilding the contacts
     /// as the particles move; returns the iterations made.
     fn relax(&mut self, rebuilds: &mut usize) -> usize {
         let cfg = self.config.relax;
-        if cfg.max_iterations == 0 || self.nonlocal.is_some() {
+        if !self.relaxes() {
             return 0;
         }
         let t = Instant::now();
@@ -471,6 +489,10 @@ impl System {
 
 /// Neighbour-list rebuilds within one solve before it gives up.
 const MAX_REBUILDS: usize = 200;
+
+/// Times one solve goes back from a stagnated Newton iteration to FIRE relaxation. Measured
+/// on the 1,000-sphere default scene: 5 turns 57 s with 3 step cuts into 41 s with none.
+const MAX_STAGNATION_RELAXATIONS: usize = 5;
 
 /// Largest particle displacement per Newton step, as a fraction of the neighbour margin:
 /// a trust region that keeps a floppy particle from jumping past neighbours the list has
