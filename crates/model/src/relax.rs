@@ -49,10 +49,12 @@ impl Default for RelaxConfig {
 /// Iterations between two evaluations of the convergence measure.
 const CHECK_EVERY: usize = 10;
 
-// FIRE parameters of Bitzek et al. (2006), with the time step in units of the stiffest
-// vibration period of each particle.
+// FIRE parameters of Bitzek et al. (2006), with the time step in units of sqrt(m/k) of each
+// particle. With m the summed contact stiffness, explicit integration is stable below about
+// 1.4; measured on the 1,000-sphere default scene: DT_MAX 0.5 takes 40.9 s, 1.0 20.3 s, 1.4
+// 19.8 s, and 2.0 diverges (the run stops at step 63).
 const DT_START: Real = 0.1;
-const DT_MAX: Real = 0.5;
+const DT_MAX: Real = 1.0;
 const N_MIN: usize = 5;
 const F_INC: Real = 1.1;
 const F_DEC: Real = 0.5;
@@ -212,6 +214,12 @@ impl Fire {
             .zip(self.velocity.iter_mut())
             .zip(self.force.iter().zip(&self.stiffness))
         {
+            if *k == 0.0 {
+                // No closed contact: no force, and no coasting either (a rattler flying
+                // round its cage only makes the neighbour list go stale).
+                *v = Vec3::zeros();
+                continue;
+            }
             *v += f * (dt / k.max(kmin));
             let mut dx = *v * dt;
             let len = dx.norm();

@@ -310,10 +310,11 @@ impl System {
     /// Solves for static equilibrium from the current positions. If bodies move beyond the
     /// neighbour margin during the solve, the contacts are rebuilt and the solve resumed.
     pub fn solve(&mut self, newton: &Newton, linear: &mut dyn LinearSolver) -> SolveReport {
-        let mut rebuilds = 0;
+        // Rebuilds interrupting Newton (bounded) and in all (reported).
+        let (mut rebuilds, mut all_rebuilds) = (0, 0);
         let mut iterations = 0;
         self.refresh_contacts();
-        let mut relax_iterations = self.relax(&mut rebuilds);
+        let mut relax_iterations = self.relax(&mut all_rebuilds);
         let mut stagnations = 0;
         loop {
             let mut u = self.positions();
@@ -346,7 +347,7 @@ impl System {
                 && self.relaxes()
             {
                 self.refresh_contacts();
-                relax_iterations += self.relax(&mut rebuilds);
+                relax_iterations += self.relax(&mut all_rebuilds);
                 stagnations += 1;
                 continue;
             }
@@ -357,14 +358,15 @@ impl System {
                 return SolveReport {
                     outcome,
                     iterations,
-                    rebuilds,
+                    rebuilds: all_rebuilds,
                     relax_iterations,
                 };
             }
             rebuilds += 1;
+            all_rebuilds += 1;
             // The bodies moved far: a rearrangement, which relaxation does far more cheaply
             // than damped Newton steps cut to the trust region.
-            relax_iterations += self.relax(&mut rebuilds);
+            relax_iterations += self.relax(&mut all_rebuilds);
         }
     }
 
