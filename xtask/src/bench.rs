@@ -6,7 +6,6 @@ use std::time::Instant;
 
 use anyhow::{Context, Result};
 use grainpress_driver::config::{RunConfig, read};
-use grainpress_driver::run::run;
 use serde_json::{Value, json};
 
 /// What the machine is, as far as a benchmark record needs it.
@@ -36,46 +35,87 @@ pub fn machine() -> Value {
     })
 }
 
-/// Runs `config` and writes the record; returns its path and a one-line summary.
+/// Builds the release driver, runs `config` with it and writes the record; returns its path
+/// and a one-line summary. The run is a separate process of the release build, so the
+/// numbers are those a user gets (the xtask itself is built with debug assertions).
 pub fn bench(config: &Path, root: &Path, command: &str) -> Result<(PathBuf, String)> {
-    let cfg: RunConfig = read(config)?;
+    // Validate the config first: a mistake is reported before a build or a run.
+    let _cfg: RunConfig = read(config)?;
     let name = config
         .file_stem()
         .map(|s| s.to_string_lossy().into_owned())
         .unwrap_or_else(|| "run".into());
     let out = root.join("target/bench").join(&name);
-    let base = config.parent().unwrap_or(Path::new("."));
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    let built = std::process::Command::new(&cargo)
+        .current_dir(root)
+        .args(["build", "--release", "-q", "-p", "grainpress-driver"])
+        .status()
+        .context("running cargo build")?;
+    if !built.success() {
+        anyhow::bail!("cargo build --release -p grainpress-driver failed ({built})");
+    }
+    let exe = root.join("target/release/grainpress");
     let t = Instant::now();
-    let res = run(&cfg, &config.display().to_string(), base, &out, false)?;
+    let status = std::process::Command::new(&exe)
+        .arg("run")
+        .arg(config)
+        .arg("--out")
+        .arg(&out)
+        .arg("--quiet")
+        .status()
+        .with_context(|| format!("running {}", exe.display()))?;
     let wall_s = t.elapsed().as_secs_f64();
+    // Exit status 3: stopped early, with the outputs of the last converged step; recorded.
+    if !status.success() && status.code() != Some(3) {
+        anyhow::bail!(
+            "{} run {} failed ({status})",
+            exe.display(),
+            config.display()
+        );
+    }
     let summary: Value = serde_json::from_str(
         &std::fs::read_to_string(out.join("summary.json")).context("summary.json")?,
     )?;
-    let rho_max = res.rows.iter().map(|r| r.rho).fold(0.0, f64::max);
-    let per_step: Vec<Value> = res
-        .rows
-        .iter()
-        .map(|r| {
-            json!({"step": r.step, "rho": r.rho, "newton_iters": r.newton_iters, "relax_iters": r.relax_iters,
-                   "substeps": r.substeps, "wall_s": r.wall_s})
-        })
-        .collect();
+    let mut rows = csv::Reader::from_path(out.join("steps.csv")).context("steps.csv")?;
+    let mut per_step = Vec::new();
+    let mut rho_max: f64 = 0.0;
+    for row in rows.deserialize::<serde_json::Map<String, Value>>() {
+        let row = row.context("steps.csv")?;
+        let num = |k: &str| -> Value {
+            row.get(k)
+                .and_then(|v| {
+                    v.as_str()
+                        .and_then(|s| s.parse::<f64>().ok())
+                        .or(v.as_f64())
+                })
+                .map(Value::from)
+                .unwrap_or(Value::Null)
+        };
+        rho_max = rho_max.max(num("rho").as_f64().unwrap_or(0.0));
+        per_step.push(json!({"step": num("step"), "rho": num("rho"),
+            "newton_iters": num("newton_iters"), "relax_iters": num("relax_iters"),
+            "substeps": num("substeps"), "wall_s": num("wall_s")}));
+    }
+    let p = &summary["protocol"];
     let t = &summary["timing"];
     let record = json!({
         "config": config.display().to_string(),
         "command": command,
         "machine": machine(),
+        "build": "release",
         "n_particles": summary["n_particles"],
         "law": summary["law"],
         "wall_s": wall_s,
         "peak_rss_bytes": summary["peak_rss_bytes"],
-        "steps": res.summary.steps_done,
-        "steps_planned": res.summary.steps,
+        "steps": p["steps_done"],
+        "steps_planned": p["steps"],
         "rho_max": rho_max,
-        "newton_iters_total": res.summary.newton_iters_total,
-        "relax_iters_total": res.summary.relax_iters_total,
-        "cutbacks": res.summary.cutbacks,
-        "stopped": serde_json::to_value(&res.summary.stopped)?,
+        "newton_iters_total": p["newton_iters_total"],
+        "relax_iters_total": p["relax_iters_total"],
+        "cutbacks": p["cutbacks"],
+        "stopped": p["stopped"],
+        "jamming_onset": summary["jamming_onset"],
         "phases_s": {
             "packing": t["packing_s"],
             "neighbour_search": t["neighbour_s"],
@@ -94,11 +134,11 @@ pub fn bench(config: &Path, root: &Path, command: &str) -> Result<(PathBuf, Stri
     let line = format!(
         "{name}: {} spheres, {} of {} steps to rho {rho_max:.4}, {wall_s:.1} s, {} Newton iterations, {} relaxation iterations, {} cut-backs, peak RSS {:.0} MiB",
         summary["n_particles"],
-        res.summary.steps_done,
-        res.summary.steps,
-        res.summary.newton_iters_total,
-        res.summary.relax_iters_total,
-        res.summary.cutbacks,
+        p["steps_done"],
+        p["steps"],
+        p["newton_iters_total"],
+        p["relax_iters_total"],
+        p["cutbacks"],
         summary["peak_rss_bytes"].as_f64().unwrap_or(0.0) / (1024.0 * 1024.0)
     );
     Ok((path, line))

@@ -122,20 +122,20 @@ pub struct Totals {
     pub closed: usize,
 }
 
-/// Evaluates residual (minus the net force per sphere) and, if asked, the Jacobian.
+/// Evaluates residual (minus the net force per sphere) and, if asked, the Jacobian values
+/// for the given layout.
 #[allow(clippy::too_many_arguments)]
 pub fn evaluate(
     scene: &Scene,
     law: &dyn ContactLaw,
     list: &ContactList,
-    layout: &PairwiseLayout,
     tangent: Tangent,
     u: &[Real],
     r: &mut [Real],
-    mut jac: Option<&mut [Real]>,
+    mut jac: Option<(&mut [Real], &PairwiseLayout)>,
 ) -> Totals {
     r.iter_mut().for_each(|v| *v = 0.0);
-    if let Some(j) = jac.as_deref_mut() {
+    if let Some((j, _)) = jac.as_mut() {
         j.iter_mut().for_each(|v| *v = 0.0);
     }
     let x = |i: usize| Vec3::new(u[3 * i], u[3 * i + 1], u[3 * i + 2]);
@@ -164,7 +164,7 @@ pub fn evaluate(
                     r[3 * i + a] -= nf.force * n[a];
                     r[3 * j + a] += nf.force * n[a];
                 }
-                if let Some(jm) = jac.as_deref_mut() {
+                if let Some((jm, layout)) = jac.as_mut() {
                     let k = pair_stiffness(tangent, &n, dist, nf.force, nf.stiffness);
                     add_lower(jm, &layout.diag[i], &k);
                     add_lower(jm, &layout.diag[j], &k);
@@ -187,7 +187,7 @@ pub fn evaluate(
                 for a in 0..3 {
                     r[3 * i + a] -= nf.force * nu[a];
                 }
-                if let Some(jm) = jac.as_deref_mut() {
+                if let Some((jm, layout)) = jac.as_mut() {
                     let hess = wall.distance_hessian(&xi);
                     let k = wall_stiffness(tangent, &nu, &hess, nf.force, nf.stiffness);
                     add_lower(jm, &layout.diag[i], &k);

@@ -118,7 +118,9 @@ pub struct System {
     config: SystemConfig,
     search: NeighbourSearch,
     list: ContactList,
-    layout: Option<PairwiseLayout>,
+    /// Jacobian layout of a pairwise law, built when Newton first needs it after a rebuild
+    /// (relaxation rebuilds the list often and never assembles a Jacobian).
+    layout: std::cell::OnceCell<PairwiseLayout>,
     nonlocal: Option<NonlocalLayout>,
     /// Gamma of each candidate contact (per-particle laws only), aligned with the list.
     gammas: Vec<Real>,
@@ -169,7 +171,7 @@ impl System {
             config,
             search: NeighbourSearch::new(),
             list: ContactList::default(),
-            layout: None,
+            layout: std::cell::OnceCell::new(),
             nonlocal: None,
             gammas: Vec::new(),
             counters: SystemCounters::default(),
@@ -240,7 +242,7 @@ impl System {
         self.list = ContactList::build(&self.scene, &mut self.search, margin);
         match (self.law.coupling(), self.law.nonlocal()) {
             (Coupling::PerParticle, Some(nl)) => {
-                self.layout = None;
+                self.layout = std::cell::OnceCell::new();
                 self.nonlocal = Some(NonlocalLayout::new(
                     &self.scene,
                     self.law.as_ref(),
@@ -252,7 +254,7 @@ impl System {
             }
             _ => {
                 self.nonlocal = None;
-                self.layout = Some(PairwiseLayout::new(self.scene.len(), &self.list));
+                self.layout = std::cell::OnceCell::new();
             }
         }
         self.counters.neighbour_builds += 1;
@@ -266,6 +268,12 @@ impl System {
             .zip(&self.gammas)
             .map(|(c, g)| (c.i, c.other, *g))
             .collect()
+    }
+
+    /// The Jacobian layout of a pairwise law at the current contacts.
+    fn pairwise_layout(&self) -> &PairwiseLayout {
+        self.layout
+            .get_or_init(|| PairwiseLayout::new(self.scene.len(), &self.list))
     }
 
     /// Stiffness that scales the gamma equations into forces: E* R.
@@ -506,22 +514,15 @@ const STEP_LIMIT_OF_MARGIN: Real = 0.4;
 /// The equilibrium problem, as the solver sees it.
 struct EquilibriumProblem<'a> {
     sys: &'a System,
-    pattern: Arc<CscPattern>,
     force_floor: Real,
     last_clamped: Option<(usize, u32)>,
 }
 
 impl<'a> EquilibriumProblem<'a> {
     fn new(sys: &'a System) -> Self {
-        let pattern = match (&sys.layout, &sys.nonlocal) {
-            (_, Some(nl)) => nl.pattern.clone(),
-            (Some(l), None) => l.pattern.clone(),
-            (None, None) => unreachable!("a layout is built with the contacts"),
-        };
         let force_floor = sys.config.tolerance.absolute * sys.scene.force_scale();
         Self {
             sys,
-            pattern,
             force_floor,
             last_clamped: None,
         }
@@ -539,8 +540,8 @@ impl EquilibriumProblem<'_> {
         tangent: Tangent,
     ) -> (Option<Real>, Real, usize, Real) {
         let s = self.sys;
-        match (&s.layout, &s.nonlocal) {
-            (_, Some(nl)) => {
+        match &s.nonlocal {
+            Some(nl) => {
                 let coupling = s.law.nonlocal().expect("per-particle law");
                 let t = nl.evaluate(
                     &s.scene,
@@ -556,27 +557,21 @@ impl EquilibriumProblem<'_> {
                 self.last_clamped = t.clamped_particle.map(|p| (t.clamped, p));
                 (None, t.force_sum, t.closed, t.gamma_force_residual)
             }
-            (Some(layout), None) => {
-                let t = pairwise::evaluate(
-                    &s.scene,
-                    s.law.as_ref(),
-                    &s.list,
-                    layout,
-                    tangent,
-                    u,
-                    r,
-                    jac,
-                );
+            None => {
+                let jac = jac.map(|j| (j, s.pairwise_layout()));
+                let t = pairwise::evaluate(&s.scene, s.law.as_ref(), &s.list, tangent, u, r, jac);
                 (t.energy, t.force_sum, t.closed, 0.0)
             }
-            (None, None) => unreachable!("a layout is built with the contacts"),
         }
     }
 }
 
 impl Problem for EquilibriumProblem<'_> {
     fn len(&self) -> usize {
-        self.pattern.n()
+        match &self.sys.nonlocal {
+            Some(nl) => nl.pattern.n(),
+            None => 3 * self.sys.scene.len(),
+        }
     }
 
     fn symmetric(&self) -> bool {
@@ -584,7 +579,10 @@ impl Problem for EquilibriumProblem<'_> {
     }
 
     fn pattern(&self) -> Arc<CscPattern> {
-        self.pattern.clone()
+        match &self.sys.nonlocal {
+            Some(nl) => nl.pattern.clone(),
+            None => self.sys.pairwise_layout().pattern.clone(),
+        }
     }
 
     fn step_limit(&self, _u: &[Real], du: &[Real]) -> Real {
