@@ -28,10 +28,11 @@ pub struct RelaxConfig {
     pub window: usize,
     /// See `window`.
     pub min_reduction: Real,
-    /// Once the bed carries load, FIRE hands over to Newton when the error (in tolerances)
-    /// is at most this: Newton, converging quadratically from there, lands far inside the
-    /// tolerance in a few iterations, where FIRE, converging linearly, would stop at its
-    /// edge. A bed without load (the absolute floor governs) is relaxed to the tolerance.
+    /// Once the bed carries load, FIRE hands over to Newton when the largest force
+    /// imbalance is at most this fraction of the mean contact force: Newton, converging
+    /// quadratically from there, lands far inside the tolerance in a few iterations, where
+    /// FIRE, converging linearly, would stop at its edge. A tolerance looser than this, or a
+    /// bed without load (the absolute floor governs), is relaxed to the tolerance.
     pub handover: Real,
 }
 
@@ -41,7 +42,7 @@ impl Default for RelaxConfig {
             max_iterations: 50_000,
             window: 2_000,
             min_reduction: 1.0,
-            handover: 1e3,
+            handover: 1e-5,
         }
     }
 }
@@ -103,8 +104,8 @@ impl Fire {
 
     /// Iterates on `centers` (in place) until [`Stop`]. `error(centers)` is the solver's
     /// convergence measure and whether the bed carries load, `stale(centers)` tells when
-    /// the list no longer covers the positions; no particle moves more than `trust` per
-    /// iteration.
+    /// the list no longer covers the positions; a loaded bed is handed over at an error of
+    /// `handover` (in tolerances); no particle moves more than `trust` per iteration.
     #[allow(clippy::too_many_arguments)]
     pub(crate) fn run(
         &mut self,
@@ -113,6 +114,7 @@ impl Fire {
         list: &ContactList,
         centers: &mut [Vec3],
         cfg: &RelaxConfig,
+        handover: Real,
         trust: Real,
         error: &mut dyn FnMut(&[Vec3]) -> (Real, bool),
         stale: &dyn Fn(&[Vec3]) -> bool,
@@ -120,7 +122,7 @@ impl Fire {
         let mut check = |fire: &mut Self, centers: &[Vec3]| {
             let (e, loaded) = error(centers);
             fire.errors.push(e);
-            e <= 1.0 || (loaded && e <= cfg.handover)
+            e <= 1.0 || (loaded && e <= handover)
         };
         let window = (cfg.window / CHECK_EVERY).max(1);
         if check(self, centers) {

@@ -413,6 +413,7 @@ impl System {
                     list,
                     &mut centers,
                     &cfg,
+                    cfg.handover / self.config.tolerance.relative,
                     trust,
                     &mut error,
                     &|c: &[Vec3]| list.is_stale_for(c),
