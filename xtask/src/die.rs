@@ -35,7 +35,7 @@ pub struct Study {
 impl Default for Study {
     fn default() -> Self {
         Self {
-            count: 300,
+            count: 1000,
             rho_start: 0.65,
             jam_steps: 30,
             rho_end: 0.8,
