@@ -28,11 +28,12 @@ pub struct RelaxConfig {
     pub window: usize,
     /// See `window`.
     pub min_reduction: Real,
-    /// Once the bed carries load, FIRE hands over to Newton when the largest force
-    /// imbalance is at most this fraction of the mean contact force: Newton, converging
-    /// quadratically from there, lands far inside the tolerance in a few iterations, where
-    /// FIRE, converging linearly, would stop at its edge. A tolerance looser than this, or a
-    /// bed without load (the absolute floor governs), is relaxed to the tolerance.
+    /// FIRE hands over to Newton when the largest force imbalance is at most this fraction
+    /// of the mean contact force: the bed carries load through a balanced network, and
+    /// Newton, converging quadratically from there, lands far inside the tolerance in a few
+    /// iterations, where FIRE, converging linearly, would stop at its edge. In a floppy bed
+    /// the forces vanish instead of balancing (the ratio stays of order one) and FIRE relaxes
+    /// it to the tolerance; so it does when the tolerance is looser than this.
     pub handover: Real,
 }
 
@@ -103,9 +104,9 @@ impl Fire {
     }
 
     /// Iterates on `centers` (in place) until [`Stop`]. `error(centers)` is the solver's
-    /// convergence measure and whether the bed carries load, `stale(centers)` tells when
-    /// the list no longer covers the positions; a loaded bed is handed over at an error of
-    /// `handover` (in tolerances); no particle moves more than `trust` per iteration.
+    /// convergence measure and the largest imbalance over the mean contact force,
+    /// `stale(centers)` tells when the list no longer covers the positions; no particle
+    /// moves more than `trust` per iteration.
     #[allow(clippy::too_many_arguments)]
     pub(crate) fn run(
         &mut self,
@@ -114,15 +115,14 @@ impl Fire {
         list: &ContactList,
         centers: &mut [Vec3],
         cfg: &RelaxConfig,
-        handover: Real,
         trust: Real,
-        error: &mut dyn FnMut(&[Vec3]) -> (Real, bool),
+        error: &mut dyn FnMut(&[Vec3]) -> (Real, Real),
         stale: &dyn Fn(&[Vec3]) -> bool,
     ) -> Stop {
         let mut check = |fire: &mut Self, centers: &[Vec3]| {
-            let (e, loaded) = error(centers);
+            let (e, ratio) = error(centers);
             fire.errors.push(e);
-            e <= 1.0 || (loaded && e <= handover)
+            e <= 1.0 || ratio <= cfg.handover
         };
         let window = (cfg.window / CHECK_EVERY).max(1);
         if check(self, centers) {

@@ -403,8 +403,8 @@ impl System {
                     for (k, x) in c.iter().enumerate() {
                         u[3 * k..3 * k + 3].copy_from_slice(x.as_slice());
                     }
-                    let (e, loaded) = p.measure(&u, &mut r, None);
-                    (e.error, loaded)
+                    let (e, ratio) = p.measure(&u, &mut r, None);
+                    (e.error, ratio)
                 };
                 let list = &self.list;
                 fire.run(
@@ -413,7 +413,6 @@ impl System {
                     list,
                     &mut centers,
                     &cfg,
-                    cfg.handover / self.config.tolerance.relative,
                     trust,
                     &mut error,
                     &|c: &[Vec3]| list.is_stale_for(c),
@@ -619,14 +618,14 @@ impl Problem for EquilibriumProblem<'_> {
 }
 
 impl EquilibriumProblem<'_> {
-    /// [`Problem::evaluate`], and whether the tolerance is the relative one (the bed
-    /// carries load) rather than the absolute floor.
+    /// [`Problem::evaluate`], and the largest force imbalance over the mean contact force
+    /// (infinite without a closed contact).
     fn measure(
         &mut self,
         u: &[Real],
         r: &mut [Real],
         jac: Option<&mut [Real]>,
-    ) -> (Evaluation, bool) {
+    ) -> (Evaluation, Real) {
         let s = self.sys;
         let n3 = 3 * s.scene.len();
         let (energy, force_sum, closed, gamma_force) = self.assemble(u, r, jac, s.config.tangent);
@@ -646,7 +645,11 @@ impl EquilibriumProblem<'_> {
                 energy,
                 error: max_imbalance.max(gamma_force) / tol,
             },
-            relative > self.force_floor,
+            if mean > 0.0 {
+                max_imbalance.max(gamma_force) / mean
+            } else {
+                Real::INFINITY
+            },
         )
     }
 }
