@@ -183,19 +183,7 @@ impl Fire {
             .map(|(f, v)| f.dot(v))
             .sum();
         if power > 0.0 {
-            let vn = self
-                .velocity
-                .iter()
-                .map(|v| v.norm_squared())
-                .sum::<Real>()
-                .sqrt();
-            let fnorm = self
-                .force
-                .iter()
-                .map(|f| f.norm_squared())
-                .sum::<Real>()
-                .sqrt();
-            let mix = self.alpha * vn / fnorm.max(Real::MIN_POSITIVE);
+            let mix = self.alpha * norm(&self.velocity) / norm(&self.force).max(Real::MIN_POSITIVE);
             for (v, f) in self.velocity.iter_mut().zip(&self.force) {
                 *v = *v * (1.0 - self.alpha) + f * mix;
             }
@@ -232,6 +220,11 @@ impl Fire {
             *x += dx;
         }
     }
+}
+
+/// Euclidean norm of a field of vectors, as one long vector.
+fn norm(field: &[Vec3]) -> Real {
+    field.iter().map(|v| v.norm_squared()).sum::<Real>().sqrt()
 }
 
 /// Net contact force on each particle and the sum of the normal stiffnesses of its contacts.
