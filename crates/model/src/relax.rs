@@ -35,6 +35,11 @@ pub struct RelaxConfig {
     /// the forces vanish instead of balancing (the ratio stays of order one) and FIRE relaxes
     /// it to the tolerance; so it does when the tolerance is looser than this.
     pub handover: Real,
+    /// When FIRE stalls while the largest imbalance is still above this fraction of the mean
+    /// contact force (a network far from balance, as at the jamming onset, where Newton's
+    /// steps only make it worse), it restarts from rest instead of handing over, until
+    /// `max_iterations`.
+    pub restart_ratio: Real,
 }
 
 impl Default for RelaxConfig {
@@ -44,6 +49,7 @@ impl Default for RelaxConfig {
             window: 2_000,
             min_reduction: 1.0,
             handover: 1e-5,
+            restart_ratio: 1e-3,
         }
     }
 }
@@ -119,13 +125,15 @@ impl Fire {
         error: &mut dyn FnMut(&[Vec3]) -> (Real, Real),
         stale: &dyn Fn(&[Vec3]) -> bool,
     ) -> Stop {
-        let mut check = |fire: &mut Self, centers: &[Vec3]| {
-            let (e, ratio) = error(centers);
+        let mut ratio = Real::INFINITY;
+        let mut check = |fire: &mut Self, centers: &[Vec3], ratio: &mut Real| {
+            let (e, r) = error(centers);
             fire.errors.push(e);
-            e <= 1.0 || ratio <= cfg.handover
+            *ratio = r;
+            e <= 1.0 || r <= cfg.handover
         };
         let window = (cfg.window / CHECK_EVERY).max(1);
-        if check(self, centers) {
+        if check(self, centers, &mut ratio) {
             return Stop::Converged;
         }
         loop {
@@ -134,13 +142,15 @@ impl Fire {
             }
             self.step(scene, law, list, centers, trust);
             if self.iterations.is_multiple_of(CHECK_EVERY) {
-                if check(self, centers) {
+                if check(self, centers, &mut ratio) {
                     return Stop::Converged;
                 }
                 let m = self.errors.len() - 1;
                 let progressed =
                     m < window || self.errors[m] < cfg.min_reduction * self.errors[m - window];
-                if !progressed {
+                if !progressed && ratio > cfg.restart_ratio {
+                    self.restart();
+                } else if !progressed {
                     return Stop::Stalled;
                 }
                 if stale(centers) {
@@ -148,6 +158,17 @@ impl Fire {
                 }
             }
         }
+    }
+
+    /// Starts the dynamics afresh from rest, with a fresh progress window.
+    fn restart(&mut self) {
+        self.velocity.iter_mut().for_each(|v| *v = Vec3::zeros());
+        self.dt = DT_START;
+        self.alpha = ALPHA_START;
+        self.positive = 0;
+        let last = self.errors[self.errors.len() - 1];
+        self.errors.clear();
+        self.errors.push(last);
     }
 
     /// One FIRE iteration: mix the velocity towards the force, or stop and restart when
