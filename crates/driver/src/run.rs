@@ -405,7 +405,7 @@ pub fn report(res: &RunResult, out: &Path) -> String {
         let total: f64 = res.rows.iter().map(|r| r.wall_s).sum();
         let _ = writeln!(
             t,
-            "error: max force imbalance {worst:.2e} of the mean contact force over all steps; time {total:.2} s in steps"
+            "error: max force imbalance {worst:.2e} of the mean contact force over all steps (the absolute floor governs steps carrying almost no load); time {total:.2} s in steps"
         );
     }
     if let Some(stop) = &s.stopped {
