@@ -162,6 +162,10 @@ impl SolverSection {
         if self.max_iterations == 0 {
             bail!("solver.max_iterations = 0 is invalid: expected at least 1");
         }
+        let r = self.relax;
+        positive("solver.relax.min_reduction", r.min_reduction)?;
+        non_negative("solver.relax.handover", r.handover)?;
+        positive("solver.relax.restart_ratio", r.restart_ratio)?;
         Ok(())
     }
 }
@@ -210,6 +214,13 @@ pub struct RunConfig {
 pub struct PackConfig {
     /// The deposition.
     pub packing: DepositionConfig,
+}
+
+fn non_negative(field: &str, v: Real) -> Result<()> {
+    if !(v.is_finite() && v >= 0.0) {
+        bail!("{field} = {v} is invalid: expected a finite number >= 0");
+    }
+    Ok(())
 }
 
 fn positive(field: &str, v: Real) -> Result<()> {

@@ -102,6 +102,18 @@ fn bad_values_name_the_file_the_field_and_the_value() {
         ("steps = 5", "steps = 0", "steps", "0"),
         ("rho_end = 0.55", "rho_end = 1.7", "rho_end", "1.7"),
         ("count = 50", "count = 0", "count", "0"),
+        (
+            "[law.hertz]",
+            "[law.hertz]\n[solver.relax]\nhandover = -1.0",
+            "solver.relax.handover",
+            "-1",
+        ),
+        (
+            "[law.hertz]",
+            "[law.hertz]\n[solver.relax]\nrestart_ratio = 0.0",
+            "solver.relax.restart_ratio",
+            "0",
+        ),
     ];
     for (from, to, field, value) in cases {
         let (o, dir) = run_config(&GOOD.replace(from, to));
