@@ -82,6 +82,8 @@ pub(crate) struct Fire {
     pub iterations: usize,
     /// The convergence measure at each check.
     pub errors: Vec<Real>,
+    /// Index in `errors` where the current progress window opened (the last restart).
+    window_start: usize,
 }
 
 /// Why a relaxation run stopped.
@@ -106,6 +108,7 @@ impl Fire {
             positive: 0,
             iterations: 0,
             errors: Vec::new(),
+            window_start: 0,
         }
     }
 
@@ -125,15 +128,14 @@ impl Fire {
         error: &mut dyn FnMut(&[Vec3]) -> (Real, Real),
         stale: &dyn Fn(&[Vec3]) -> bool,
     ) -> Stop {
-        let mut ratio = Real::INFINITY;
-        let mut check = |fire: &mut Self, centers: &[Vec3], ratio: &mut Real| {
-            let (e, r) = error(centers);
+        // Records the measure; returns whether FIRE is done and the imbalance ratio.
+        let mut check = |fire: &mut Self, centers: &[Vec3]| {
+            let (e, ratio) = error(centers);
             fire.errors.push(e);
-            *ratio = r;
-            e <= 1.0 || r <= cfg.handover
+            (e <= 1.0 || ratio <= cfg.handover, ratio)
         };
         let window = (cfg.window / CHECK_EVERY).max(1);
-        if check(self, centers, &mut ratio) {
+        if check(self, centers).0 {
             return Stop::Converged;
         }
         loop {
@@ -142,12 +144,13 @@ impl Fire {
             }
             self.step(scene, law, list, centers, trust);
             if self.iterations.is_multiple_of(CHECK_EVERY) {
-                if check(self, centers, &mut ratio) {
+                let (done, ratio) = check(self, centers);
+                if done {
                     return Stop::Converged;
                 }
                 let m = self.errors.len() - 1;
-                let progressed =
-                    m < window || self.errors[m] < cfg.min_reduction * self.errors[m - window];
+                let progressed = m < self.window_start + window
+                    || self.errors[m] < cfg.min_reduction * self.errors[m - window];
                 if !progressed && ratio > cfg.restart_ratio {
                     self.restart();
                 } else if !progressed {
@@ -166,9 +169,7 @@ impl Fire {
         self.dt = DT_START;
         self.alpha = ALPHA_START;
         self.positive = 0;
-        let last = self.errors[self.errors.len() - 1];
-        self.errors.clear();
-        self.errors.push(last);
+        self.window_start = self.errors.len() - 1;
     }
 
     /// One FIRE iteration: mix the velocity towards the force, or stop and restart when

@@ -90,8 +90,6 @@ pub struct SystemCounters {
     pub neighbour_s: f64,
     /// Newton phase times.
     pub newton: PhaseTimes,
-    /// FIRE iterations before Newton.
-    pub relax_iterations: u64,
     /// Seconds in FIRE relaxation.
     pub relax_s: f64,
 }
@@ -330,12 +328,14 @@ impl System {
                 let mut p = EquilibriumProblem::new(self);
                 newton.solve(&mut p, linear, &mut u)
             };
-            let clamped = {
+            // Only a per-particle law clamps its cross kernel; pairwise solves skip the
+            // extra evaluation.
+            let clamped = self.nonlocal.as_ref().and_then(|_| {
                 let mut p = EquilibriumProblem::new(self);
                 let mut r = vec![0.0; u.len()];
                 p.evaluate(&u, &mut r, None);
                 p.last_clamped
-            };
+            });
             if let Some((count, particle)) = clamped {
                 tracing::warn!(
                     count,
@@ -431,7 +431,6 @@ impl System {
             last = fire.errors[fire.errors.len() - 1],
             "relaxation"
         );
-        self.counters.relax_iterations += fire.iterations as u64;
         self.counters.relax_s += t.elapsed().as_secs_f64();
         fire.iterations
     }
