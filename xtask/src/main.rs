@@ -47,36 +47,24 @@ fn parse_validate(args: &[String]) -> Result<ValidateArgs> {
             "--out" => a.out = PathBuf::from(value()?),
             "--no-die" => a.die = None,
             "--die-count" => {
-                let v = value()?;
-                let n: usize = v.parse().ok().filter(|&n| n > 0).with_context(|| {
-                    format!("--die-count = {v} is invalid: expected a count > 0")
-                })?;
+                let n = parsed(flag, value()?, |&n: &usize| n > 0, "a count > 0")?;
                 if let Some(d) = a.die.as_mut() {
                     d.count = n;
                 }
             }
             "--rho-end" => {
-                let v = value()?;
-                let r: f64 = v
-                    .parse()
-                    .ok()
-                    .filter(|r: &f64| *r > 0.0 && *r <= 1.0)
-                    .with_context(|| {
-                        format!("--rho-end = {v} is invalid: expected 0 < rho <= 1")
-                    })?;
+                let r = parsed(
+                    flag,
+                    value()?,
+                    |&r: &f64| r > 0.0 && r <= 1.0,
+                    "0 < rho <= 1",
+                )?;
                 if let Some(d) = a.die.as_mut() {
                     d.rho_end = r;
                 }
             }
             "--die-budget" => {
-                let v = value()?;
-                let b: f64 = v
-                    .parse()
-                    .ok()
-                    .filter(|b: &f64| *b >= 0.0)
-                    .with_context(|| {
-                        format!("--die-budget = {v} is invalid: expected seconds >= 0")
-                    })?;
+                let b = parsed(flag, value()?, |&b: &f64| b >= 0.0, "seconds >= 0")?;
                 if let Some(d) = a.die.as_mut() {
                     d.budget_s = b;
                 }
@@ -102,6 +90,20 @@ fn parse_validate(args: &[String]) -> Result<ValidateArgs> {
         }
     }
     Ok(a)
+}
+
+/// The value `v` of `flag` parsed, if `ok` accepts it; otherwise an error naming the flag,
+/// the value and what was `expected`.
+fn parsed<T: std::str::FromStr>(
+    flag: &str,
+    v: &str,
+    ok: impl Fn(&T) -> bool,
+    expected: &str,
+) -> Result<T> {
+    v.parse()
+        .ok()
+        .filter(ok)
+        .with_context(|| format!("{flag} = {v} is invalid: expected {expected}"))
 }
 
 fn validate(a: &ValidateArgs) -> Result<()> {
