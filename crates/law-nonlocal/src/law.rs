@@ -67,11 +67,7 @@ impl LawSpec for NonlocalSpec {
 
     fn build(&self) -> Result<Box<dyn ContactLaw>, LawError> {
         self.validate()?;
-        Ok(Box::new(Nonlocal {
-            form: self.form,
-            scale: self.scale,
-            tables: Default::default(),
-        }))
+        Ok(Box::new(Nonlocal::new(self.form, self.scale)))
     }
 }
 
@@ -96,6 +92,10 @@ struct Tables {
 pub struct Nonlocal {
     form: NonlocalForm,
     scale: Real,
+    /// Tables built by [`ContactLaw::prepare`]: looked up without a lock on every kernel
+    /// evaluation.
+    prepared: Vec<Arc<Tables>>,
+    /// Tables of materials met without `prepare` (built on first use).
     tables: RwLock<Vec<Arc<Tables>>>,
 }
 
@@ -105,7 +105,17 @@ impl Nonlocal {
         Self {
             form,
             scale,
+            prepared: Vec::new(),
             tables: Default::default(),
+        }
+    }
+
+    /// Calls `f` with the tables of Poisson ratio `nu`.
+    #[inline]
+    fn with_tables<T>(&self, nu: Real, f: impl FnOnce(&Tables) -> T) -> T {
+        match self.prepared.iter().find(|t| t.nu == nu) {
+            Some(t) => f(t),
+            None => f(&self.tables(nu)),
         }
     }
 
@@ -160,17 +170,19 @@ impl ContactLaw for Nonlocal {
 
     fn prepare(&mut self, materials: &[Material]) {
         for m in materials {
-            self.tables(m.poisson_ratio);
+            let t = self.tables(m.poisson_ratio);
+            if !self.prepared.iter().any(|p| p.nu == t.nu) {
+                self.prepared.push(t);
+            }
         }
     }
 }
 
 impl NonlocalCoupling for Nonlocal {
     fn cross(&self, particle: &Particle, cos_theta: Real) -> Influence {
-        let k = self
-            .tables(particle.material.poisson_ratio)
-            .kernel
-            .eval(cos_theta);
+        let k = self.with_tables(particle.material.poisson_ratio, |t| {
+            t.kernel.eval(cos_theta)
+        });
         Influence {
             value: k.k,
             derivative: k.dk_dcos,
@@ -179,10 +191,9 @@ impl NonlocalCoupling for Nonlocal {
     }
 
     fn self_term(&self, particle: &Particle, a_over_r: Real) -> Influence {
-        let s = self
-            .tables(particle.material.poisson_ratio)
-            .self_term
-            .eval(a_over_r);
+        let s = self.with_tables(particle.material.poisson_ratio, |t| {
+            t.self_term.eval(a_over_r)
+        });
         Influence {
             value: s.s,
             derivative: s.ds_da,
