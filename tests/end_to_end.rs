@@ -152,7 +152,6 @@ fn hertz_is_independent_of_poisson_ratio_up_to_the_modulus_factor() {
 /// The nonlocal law with its nonlocal terms scaled to zero is Hertz (physics.md 2).
 /// (The same check on a boxed cell passes in crates/model/tests/nonlocal.rs.)
 #[test]
-#[ignore = "open: the nonlocal solve of the second die step on this jammed bed fails (line search)"]
 fn nonlocal_at_zero_scale_reproduces_hertz_on_a_die_run() {
     let (_, bed) = jammed_bed();
     let h = continue_from(bed.path(), "[law.hertz]", 0.35, 3, 0.72);

@@ -9,7 +9,7 @@ use anyhow::Result;
 use grainpress_contact::registered_laws;
 use grainpress_loading::plates::{self, Enclosure, PlateRecord};
 use grainpress_model::SystemConfig;
-use grainpress_solver::{FaerLu, Newton};
+use grainpress_solver::{LinearSolvers, Newton};
 
 use crate::dataset::{self, Dataset, Tolerance, closed_form_text};
 
@@ -177,7 +177,7 @@ pub fn run_law(
         steps,
         system_config(),
         &Newton::default(),
-        &mut FaerLu::default(),
+        &mut LinearSolvers::default(),
     ))
 }
 

@@ -78,7 +78,9 @@ pub enum LinearKind {
     /// Cholesky for symmetric systems, LU otherwise.
     #[default]
     Auto,
-    /// Sparse LU (works for every law).
+    /// Sparse LU for the unsymmetric systems of laws that couple per particle (what `auto`
+    /// uses for them too). Symmetric systems are stored as one triangle and always go to
+    /// Cholesky, so a pairwise law rejects this.
     Lu,
 }
 

@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use anyhow::Result;
 use grainpress_loading::plates::{self, Enclosure};
 use grainpress_model::SystemConfig;
-use grainpress_solver::{FaerLu, Newton};
+use grainpress_solver::{LinearSolvers, Newton};
 
 use crate::output::OutputDir;
 
@@ -56,7 +56,7 @@ pub fn run(args: &PlatesArgs, enclosure: Enclosure) -> Result<String> {
             ..Default::default()
         },
         &Newton::default(),
-        &mut FaerLu::default(),
+        &mut LinearSolvers::default(),
     );
     let name = match enclosure {
         Enclosure::TwoPlates => "plates.csv",

@@ -11,7 +11,7 @@ use grainpress_core::{Real, Vec3};
 use grainpress_loading::LoadingError;
 use grainpress_loading::die::{self, DieSummary, StepRecord, WALL_NAMES};
 use grainpress_model::{Scene, System};
-use grainpress_solver::{FaerCholesky, FaerLu, LinearCounters, LinearSolver, Pruned};
+use grainpress_solver::{LinearCounters, LinearSolvers};
 use grainpress_stats::{Distribution, contact_distributions, coordination, wall_loads};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
@@ -116,7 +116,7 @@ struct Summary<'a> {
     n_particles: usize,
     die_radius_m: Real,
     law: &'static str,
-    linear_solver: &'static str,
+    linear_solver: String,
     completed: bool,
     protocol: &'a DieSummary,
     jamming_onset: Option<JamOnset>,
@@ -184,11 +184,9 @@ pub fn run(
         );
     }
     let mut system = System::new(scene, law, cfg.solver.system());
-    // Leave out what the scene does not need: Cholesky for symmetric (pairwise) systems.
-    let mut linear: Box<dyn LinearSolver> = match (coupling, cfg.solver.linear) {
-        (Coupling::Pairwise, LinearKind::Auto) => Box::new(Pruned::new(FaerCholesky::default())),
-        _ => Box::new(Pruned::new(FaerLu::default())),
-    };
+    // Cholesky for the symmetric systems, LU for the coupled ones of a per-particle law;
+    // a solver that is never handed a system costs nothing.
+    let mut linear = LinearSolvers::default();
     let newton = cfg.solver.newton(coupling);
     let force_floor = cfg.solver.tolerance.absolute * system.scene.force_scale();
     // Jamming onset: the first step the protocol also counts as loaded.
@@ -219,7 +217,7 @@ pub fn run(
         protocol,
         &mut system,
         &newton,
-        linear.as_mut(),
+        &mut linear,
         |sys, rec: &StepRecord| {
             let t_out = Instant::now();
             let states = sys.contact_states();
@@ -363,13 +361,13 @@ pub fn run(
         n_particles: n,
         die_radius_m: rd,
         law: law_name,
-        linear_solver: linear.name(),
+        linear_solver: linear.names(),
         completed: summary.stopped.is_none(),
         protocol: &summary,
         jamming_onset: jam,
         steps: &steps,
         timing: &timing,
-        linear: linear.counters(),
+        linear: &linear.counters(),
         neighbour_builds: c.neighbour_builds,
         peak_rss_bytes: peak_rss_bytes(),
     };

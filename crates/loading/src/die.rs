@@ -9,7 +9,7 @@ use std::f64::consts::PI;
 use grainpress_core::{Real, Vec3};
 use grainpress_geom::{Wall, WallShape};
 use grainpress_model::{Other, Scene, SolveReport, System};
-use grainpress_solver::{LinearSolver, Newton, Status};
+use grainpress_solver::{LinearSolvers, Newton, Status};
 use serde::{Deserialize, Serialize};
 
 use crate::LoadingError;
@@ -210,7 +210,7 @@ pub fn run<F>(
     cfg: &DieCompaction,
     system: &mut System,
     newton: &Newton,
-    linear: &mut dyn LinearSolver,
+    linear: &mut LinearSolvers,
     mut on_step: F,
 ) -> Result<DieSummary, LoadingError>
 where

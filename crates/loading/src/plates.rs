@@ -10,7 +10,7 @@ use grainpress_contact::ContactLaw;
 use grainpress_core::{Material, Real, Vec3};
 use grainpress_geom::Wall;
 use grainpress_model::{Other, Scene, System, SystemConfig};
-use grainpress_solver::{LinearSolver, Newton, Status};
+use grainpress_solver::{LinearSolvers, Newton, Status};
 use serde::Serialize;
 
 /// The arrangement of planes.
@@ -80,7 +80,7 @@ pub fn run(
     steps: usize,
     config: SystemConfig,
     newton: &Newton,
-    linear: &mut dyn LinearSolver,
+    linear: &mut LinearSolvers,
 ) -> PlateRun {
     let material = Material {
         young_modulus: 1.0,

@@ -7,7 +7,7 @@ use grainpress_law_hertz::Hertz;
 use grainpress_law_nonlocal::Nonlocal;
 use grainpress_loading::plates::{Enclosure, run};
 use grainpress_model::SystemConfig;
-use grainpress_solver::{FaerLu, Newton};
+use grainpress_solver::{LinearSolvers, Newton};
 
 fn cfg() -> SystemConfig {
     let tolerance = grainpress_model::Tolerance {
@@ -35,7 +35,7 @@ fn hertz_plates_box_and_stacked_pair_follow_closed_forms() {
             10,
             cfg(),
             &Newton::default(),
-            &mut FaerLu::default(),
+            &mut LinearSolvers::default(),
         );
         assert!(res.stopped.is_none());
         assert_eq!(res.records.len(), 10);
@@ -69,7 +69,7 @@ fn nonlocal_sphere_in_a_closing_cube_loses_its_equilibrium() {
         30,
         cfg(),
         &Newton::default(),
-        &mut FaerLu::default(),
+        &mut LinearSolvers::default(),
     );
     let (d_stop, _status) = res.stopped.expect("the law must lose its solution");
     let last = res

@@ -36,17 +36,27 @@ struct Side {
     contact: usize,
 }
 
-/// The pattern and assembly plan of a nonlocal system.
+/// The layout of a nonlocal system: the contacts of each particle, and the Jacobian's
+/// pattern with its assembly plan, recorded when a Jacobian is first asked for (relaxation
+/// only evaluates residuals, and rebuilds the list far more often than Newton runs).
 #[derive(Debug, Clone)]
 pub struct NonlocalLayout {
-    /// The pattern (full, unsymmetric).
-    pub pattern: Arc<CscPattern>,
-    /// Slot of every emitted triplet, in emission order.
-    slots: Vec<usize>,
     /// Contacts of each particle.
     sides: Vec<Vec<Side>>,
     /// Number of sphere unknowns (3 N); gamma of contact c is unknown `offset + c`.
     pub offset: usize,
+    /// Number of candidate contacts (gamma unknowns).
+    contacts: usize,
+    plan: std::cell::OnceCell<Plan>,
+}
+
+/// The recorded pattern and where each emitted triplet goes.
+#[derive(Debug, Clone)]
+struct Plan {
+    /// The pattern (full, unsymmetric).
+    pattern: Arc<CscPattern>,
+    /// Slot of every emitted triplet, in emission order.
+    slots: Vec<usize>,
 }
 
 /// Per-contact quantities of one evaluation.
@@ -137,68 +147,83 @@ fn particle(scene: &Scene, i: usize) -> Particle {
 }
 
 impl NonlocalLayout {
-    /// Records the pattern of the candidate list.
-    pub fn new(
-        scene: &Scene,
-        law: &dyn ContactLaw,
-        nl: &dyn NonlocalCoupling,
-        list: &ContactList,
-        kappa: Real,
-    ) -> Self {
-        let n = scene.len();
-        let mut sides = vec![Vec::new(); n];
+    /// The layout of the candidate list (cheap: no pattern yet).
+    pub fn new(n_particles: usize, list: &ContactList) -> Self {
+        let mut sides = vec![Vec::new(); n_particles];
         for (ci, c) in list.contacts.iter().enumerate() {
             sides[c.i as usize].push(Side { contact: ci });
             if let Other::Particle(j) = c.other {
                 sides[j as usize].push(Side { contact: ci });
             }
         }
-        let offset = 3 * n;
-        let dim = offset + list.len();
-        let mut layout = Self {
-            pattern: CscPattern::from_entries(0, vec![]),
-            slots: vec![],
+        Self {
             sides,
-            offset,
-        };
-        let mut entries: Vec<(usize, usize)> = (0..dim).map(|i| (i, i)).collect();
-        let u: Vec<Real> = scene
-            .centers
-            .iter()
-            .flat_map(|x| [x.x, x.y, x.z])
-            .chain(std::iter::repeat_n(0.0, list.len()))
-            .collect();
-        let mut r = vec![0.0; dim];
-        layout.assemble(
-            scene,
-            law,
-            nl,
-            list,
-            kappa,
-            &u,
-            &mut r,
-            &mut Sink::Record(&mut entries),
-            Tangent::Exact,
-        );
-        let diag_count = dim;
-        let recorded = entries[diag_count..].to_vec();
-        let pattern = CscPattern::from_entries(dim, entries);
-        layout.slots = recorded
-            .iter()
-            .map(|&(r, c)| pattern.find(r, c).expect("recorded entry"))
-            .collect();
-        layout.pattern = pattern;
-        layout
+            offset: 3 * n_particles,
+            contacts: list.len(),
+            plan: std::cell::OnceCell::new(),
+        }
+    }
+
+    /// The Jacobian's pattern, recorded on first use.
+    pub fn pattern(
+        &self,
+        scene: &Scene,
+        law: &dyn ContactLaw,
+        nl: &dyn NonlocalCoupling,
+        list: &ContactList,
+        kappa: Real,
+    ) -> &Arc<CscPattern> {
+        &self.plan(scene, law, nl, list, kappa).pattern
+    }
+
+    /// Records the emission sequence of one assembly (it depends on the list only).
+    fn plan(
+        &self,
+        scene: &Scene,
+        law: &dyn ContactLaw,
+        nl: &dyn NonlocalCoupling,
+        list: &ContactList,
+        kappa: Real,
+    ) -> &Plan {
+        self.plan.get_or_init(|| {
+            let dim = self.len();
+            let mut entries: Vec<(usize, usize)> = (0..dim).map(|i| (i, i)).collect();
+            let u: Vec<Real> = scene
+                .centers
+                .iter()
+                .flat_map(|x| [x.x, x.y, x.z])
+                .chain(std::iter::repeat_n(0.0, self.contacts))
+                .collect();
+            let mut r = vec![0.0; dim];
+            self.assemble(
+                scene,
+                law,
+                nl,
+                list,
+                kappa,
+                &u,
+                &mut r,
+                &mut Sink::Record(&mut entries),
+                Tangent::Exact,
+            );
+            let recorded = entries[dim..].to_vec();
+            let pattern = CscPattern::from_entries(dim, entries);
+            let slots = recorded
+                .iter()
+                .map(|&(r, c)| pattern.find(r, c).expect("recorded entry"))
+                .collect();
+            Plan { pattern, slots }
+        })
     }
 
     /// Number of unknowns.
     pub fn len(&self) -> usize {
-        self.pattern.n()
+        self.offset + self.contacts
     }
 
     /// True when there are no unknowns.
     pub fn is_empty(&self) -> bool {
-        self.pattern.n() == 0
+        self.len() == 0
     }
 
     /// Evaluates the residual and, if asked, the Jacobian values.
@@ -218,14 +243,15 @@ impl NonlocalLayout {
         match jac {
             Some(j) => {
                 j.iter_mut().for_each(|v| *v = 0.0);
+                let plan = self.plan(scene, law, nl, list, kappa);
                 let mut sink = Sink::Scatter {
-                    slots: &self.slots,
+                    slots: &plan.slots,
                     jac: j,
                     next: 0,
                 };
                 let t = self.assemble(scene, law, nl, list, kappa, u, r, &mut sink, tangent);
                 if let Sink::Scatter { next, .. } = sink {
-                    debug_assert_eq!(next, self.slots.len());
+                    debug_assert_eq!(next, plan.slots.len());
                 }
                 t
             }
@@ -290,6 +316,8 @@ impl NonlocalLayout {
                 g
             })
             .collect();
+        // A residual alone skips every derivative.
+        let jacobian = !matches!(sink, Sink::None);
         // Pass 2: force rows (2a).
         for (ci, c) in list.contacts.iter().enumerate() {
             let g = &geo[ci];
@@ -306,6 +334,9 @@ impl NonlocalLayout {
                         r[3 * i + a] -= g.p * g.n[a];
                         r[3 * j + a] += g.p * g.n[a];
                     }
+                    if !jacobian {
+                        continue;
+                    }
                     let k = pair_stiffness(tangent, &g.n, g.dist, g.p, g.k);
                     sink.block(3 * i, 3 * i, &k);
                     sink.block(3 * j, 3 * j, &k);
@@ -317,6 +348,9 @@ impl NonlocalLayout {
                 Other::Wall(_) => {
                     for a in 0..3 {
                         r[3 * i + a] -= g.p * g.n[a];
+                    }
+                    if !jacobian {
+                        continue;
                     }
                     let k = wall_stiffness(tangent, &g.n, &g.hess, g.p, g.k);
                     sink.block(3 * i, 3 * i, &k);
@@ -361,6 +395,11 @@ impl NonlocalLayout {
                         continue;
                     }
                     let gk = &geo[k];
+                    // An open contact adds nothing to the residual; a Jacobian still emits
+                    // its (zero) entries, to keep the recorded sequence.
+                    if !jacobian && gk.p <= 0.0 {
+                        continue;
+                    }
                     let (e_k, q_k) = direction(list, &geo, k, p);
                     let mu = e_c.dot(&e_k);
                     let closed = gk.p > 0.0 || gk.k > 0.0;
@@ -376,6 +415,9 @@ impl NonlocalLayout {
                     };
                     let coef = w - sigma * s.value * mu;
                     value -= f * gk.p * coef;
+                    if !jacobian {
+                        continue;
+                    }
                     // d/d gamma_k and d/dh_geom,k
                     let d_pk = coef * gk.k;
                     sink.push(row, off + k, -kappa * f * d_pk);
@@ -397,6 +439,9 @@ impl NonlocalLayout {
                     // sequence fixed (zero values).
                     sink.vec_row(row, 3 * q_c.unwrap_or(p), &(-g_qc * (kappa * f)));
                     sink.vec_row(row, 3 * q_k.unwrap_or(p), &(-g_qk * (kappa * f)));
+                }
+                if !jacobian {
+                    continue;
                 }
                 // Everything that depends on h_c: gamma_c and the centres of c.
                 sink.push(row, row, -kappa * f * d_gamma_c);

@@ -55,7 +55,14 @@ impl Default for RelaxConfig {
 }
 
 /// Iterations between two evaluations of the convergence measure.
-const CHECK_EVERY: usize = 10;
+pub(crate) const CHECK_EVERY: usize = 10;
+
+/// Iterations between two checks for a law that couples all contacts of a particle. Each
+/// check also moves the gammas to the right-hand side of (2b); between checks they lag the
+/// positions, and a lag of 10 iterations (several periods of the stiffest vibration) feeds
+/// the motion back out of phase: measured on 500 spheres to rho 1, the relaxation then
+/// diverges at rho 0.81, while every 3 iterations completes all 125 steps without a cut.
+pub(crate) const COUPLED_CHECK_EVERY: usize = 3;
 
 // FIRE parameters of Bitzek et al. (2006), with the time step in units of sqrt(m/k) of each
 // particle. With m the summed contact stiffness, explicit integration is stable below about
@@ -115,36 +122,40 @@ impl Fire {
     /// Iterates on `centers` (in place) until [`Stop`]. `error(centers)` is the solver's
     /// convergence measure and the largest imbalance over the mean contact force,
     /// `stale(centers)` tells when the list no longer covers the positions; no particle
-    /// moves more than `trust` per iteration.
+    /// moves more than `trust` per iteration; the measure is taken every `check_every`
+    /// iterations. `shift[c]`, if not empty, raises the overlap of candidate `c` (the gammas
+    /// of a per-particle law), and `error` may update it.
     #[allow(clippy::too_many_arguments)]
     pub(crate) fn run(
         &mut self,
         scene: &Scene,
         law: &dyn ContactLaw,
         list: &ContactList,
+        shift: &mut [Real],
         centers: &mut [Vec3],
         cfg: &RelaxConfig,
         trust: Real,
-        error: &mut dyn FnMut(&[Vec3]) -> (Real, Real),
+        check_every: usize,
+        error: &mut dyn FnMut(&[Vec3], &mut [Real]) -> (Real, Real),
         stale: &dyn Fn(&[Vec3]) -> bool,
     ) -> Stop {
         // Records the measure; returns whether FIRE is done and the imbalance ratio.
-        let mut check = |fire: &mut Self, centers: &[Vec3]| {
-            let (e, ratio) = error(centers);
+        let mut check = |fire: &mut Self, centers: &[Vec3], shift: &mut [Real]| {
+            let (e, ratio) = error(centers, shift);
             fire.errors.push(e);
             (e <= 1.0 || ratio <= cfg.handover, ratio)
         };
-        let window = (cfg.window / CHECK_EVERY).max(1);
-        if check(self, centers).0 {
+        let window = (cfg.window / check_every).max(1);
+        if check(self, centers, shift).0 {
             return Stop::Converged;
         }
         loop {
             if self.iterations >= cfg.max_iterations {
                 return Stop::Stalled;
             }
-            self.step(scene, law, list, centers, trust);
-            if self.iterations.is_multiple_of(CHECK_EVERY) {
-                let (done, ratio) = check(self, centers);
+            self.step(scene, law, list, shift, centers, trust);
+            if self.iterations.is_multiple_of(check_every) {
+                let (done, ratio) = check(self, centers, shift);
                 if done {
                     return Stop::Converged;
                 }
@@ -179,6 +190,7 @@ impl Fire {
         scene: &Scene,
         law: &dyn ContactLaw,
         list: &ContactList,
+        shift: &[Real],
         centers: &mut [Vec3],
         trust: Real,
     ) {
@@ -186,6 +198,7 @@ impl Fire {
             scene,
             law,
             list,
+            shift,
             centers,
             &mut self.force,
             &mut self.stiffness,
@@ -254,13 +267,14 @@ fn forces(
     scene: &Scene,
     law: &dyn ContactLaw,
     list: &ContactList,
+    shift: &[Real],
     centers: &[Vec3],
     force: &mut [Vec3],
     stiffness: &mut [Real],
 ) {
     force.iter_mut().for_each(|f| *f = Vec3::zeros());
     stiffness.iter_mut().for_each(|k| *k = 0.0);
-    for c in &list.contacts {
+    for (ci, c) in list.contacts.iter().enumerate() {
         let i = c.i as usize;
         let xi = centers[i];
         match c.other {
@@ -268,7 +282,7 @@ fn forces(
                 let j = j as usize;
                 let d = xi - centers[j];
                 let dist = d.norm();
-                let h = scene.radii[i] + scene.radii[j] - dist;
+                let h = scene.radii[i] + scene.radii[j] - dist + shift_of(shift, ci);
                 if h <= 0.0 || dist == 0.0 {
                     continue;
                 }
@@ -281,7 +295,7 @@ fn forces(
             }
             Other::Wall(w) => {
                 let wall = &scene.walls[w as usize];
-                let h = scene.radii[i] - wall.signed_distance(&xi);
+                let h = scene.radii[i] - wall.signed_distance(&xi) + shift_of(shift, ci);
                 if h <= 0.0 {
                     continue;
                 }
@@ -291,4 +305,10 @@ fn forces(
             }
         }
     }
+}
+
+/// The overlap shift of candidate `c` (its gamma), or zero for a pairwise law.
+#[inline]
+fn shift_of(shift: &[Real], c: usize) -> Real {
+    shift.get(c).copied().unwrap_or(0.0)
 }

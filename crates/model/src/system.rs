@@ -8,14 +8,14 @@ use grainpress_contact::{ContactLaw, Coupling};
 use grainpress_core::{Real, Vec3};
 use grainpress_geom::NeighbourSearch;
 use grainpress_solver::{
-    CscPattern, Evaluation, LinearSolver, Newton, Outcome, PhaseTimes, Problem, Status,
+    CscPattern, Evaluation, LinearSolvers, Newton, Outcome, PhaseTimes, Problem, Status,
 };
 use serde::{Deserialize, Serialize};
 
 use crate::contacts::{ContactList, Other};
 use crate::nonlocal::NonlocalLayout;
 use crate::pairwise::{self, PairwiseLayout};
-use crate::relax::{Fire, RelaxConfig, Stop};
+use crate::relax::{CHECK_EVERY, COUPLED_CHECK_EVERY, Fire, RelaxConfig, Stop};
 use crate::scene::Scene;
 
 /// When an equilibrium counts as reached.
@@ -239,15 +239,9 @@ impl System {
         let margin = self.config.neighbour_margin * self.scene.mean_radius();
         self.list = ContactList::build(&self.scene, &mut self.search, margin);
         match (self.law.coupling(), self.law.nonlocal()) {
-            (Coupling::PerParticle, Some(nl)) => {
+            (Coupling::PerParticle, Some(_)) => {
                 self.layout = std::cell::OnceCell::new();
-                self.nonlocal = Some(NonlocalLayout::new(
-                    &self.scene,
-                    self.law.as_ref(),
-                    nl,
-                    &self.list,
-                    self.kappa(),
-                ));
+                self.nonlocal = Some(NonlocalLayout::new(self.scene.len(), &self.list));
                 self.set_gammas(&old);
             }
             _ => {
@@ -315,7 +309,7 @@ impl System {
 
     /// Solves for static equilibrium from the current positions. If bodies move beyond the
     /// neighbour margin during the solve, the contacts are rebuilt and the solve resumed.
-    pub fn solve(&mut self, newton: &Newton, linear: &mut dyn LinearSolver) -> SolveReport {
+    pub fn solve(&mut self, newton: &Newton, linear: &mut LinearSolvers) -> SolveReport {
         // Rebuilds interrupting Newton (bounded) and in all (reported).
         let (mut rebuilds, mut all_rebuilds) = (0, 0);
         let mut iterations = 0;
@@ -326,6 +320,7 @@ impl System {
             let mut u = self.positions();
             let outcome = {
                 let mut p = EquilibriumProblem::new(self);
+                let linear = linear.for_problem(p.symmetric());
                 newton.solve(&mut p, linear, &mut u)
             };
             // Only a per-particle law clamps its cross kernel; pairwise solves skip the
@@ -378,32 +373,51 @@ impl System {
         }
     }
 
-    /// True when solves start with FIRE relaxation (pairwise laws, not disabled).
+    /// True when solves start with FIRE relaxation (not disabled).
     fn relaxes(&self) -> bool {
-        self.config.relax.max_iterations > 0 && self.nonlocal.is_none()
+        self.config.relax.max_iterations > 0
     }
 
-    /// FIRE relaxation (pairwise laws) from the current positions, rebuilding the contacts
-    /// as the particles move; returns the iterations made.
+    /// FIRE relaxation from the current state, rebuilding the contacts as the particles
+    /// move; returns the iterations made. For a per-particle law the gammas follow the
+    /// positions: at every convergence check each is set to the right-hand side of (2b),
+    /// one fixed-point sweep, so the forces stay those of the coupled equations while the
+    /// bed rearranges. (Solving for the positions at fixed gammas and updating the gammas
+    /// in between, a staggered scheme, diverges at the jamming onset: near-floppy modes
+    /// amplify every gamma update into large moves.)
     fn relax(&mut self, rebuilds: &mut usize) -> usize {
         let cfg = self.config.relax;
         if !self.relaxes() {
             return 0;
         }
         let t = Instant::now();
+        let n3 = 3 * self.scene.len();
+        let kappa = self.kappa();
+        let check_every = match self.nonlocal {
+            Some(_) => COUPLED_CHECK_EVERY,
+            None => CHECK_EVERY,
+        };
         let mut fire = Fire::new(self.scene.len());
-        let mut u = vec![0.0; 3 * self.scene.len()];
-        let mut r = vec![0.0; u.len()];
+        let mut gammas = std::mem::take(&mut self.gammas);
         loop {
             let mut centers = self.scene.centers.clone();
             let trust = STEP_LIMIT_OF_MARGIN * self.list.margin();
+            let mut u = vec![0.0; n3 + gammas.len()];
+            let mut r = vec![0.0; u.len()];
             let stop = {
                 let mut p = EquilibriumProblem::new(self);
-                let mut error = |c: &[Vec3]| {
+                let mut error = |c: &[Vec3], g: &mut [Real]| {
                     for (k, x) in c.iter().enumerate() {
                         u[3 * k..3 * k + 3].copy_from_slice(x.as_slice());
                     }
+                    u[n3..].copy_from_slice(g);
                     let (e, ratio) = p.measure(&u, &mut r, None);
+                    if e.error > 1.0 {
+                        // r = kappa (gamma - rhs of (2b)).
+                        for (gi, ri) in g.iter_mut().zip(&r[n3..]) {
+                            *gi -= ri / kappa;
+                        }
+                    }
                     (e.error, ratio)
                 };
                 let list = &self.list;
@@ -411,9 +425,11 @@ impl System {
                     &self.scene,
                     self.law.as_ref(),
                     list,
+                    &mut gammas,
                     &mut centers,
                     &cfg,
                     trust,
+                    check_every,
                     &mut error,
                     &|c: &[Vec3]| list.is_stale_for(c),
                 )
@@ -422,9 +438,12 @@ impl System {
             if stop != Stop::Stale {
                 break;
             }
+            self.gammas = gammas;
             self.rebuild();
+            gammas = std::mem::take(&mut self.gammas);
             *rebuilds += 1;
         }
+        self.gammas = gammas;
         tracing::debug!(
             iterations = fire.iterations,
             first = fire.errors[0],
@@ -568,7 +587,7 @@ impl EquilibriumProblem<'_> {
 impl Problem for EquilibriumProblem<'_> {
     fn len(&self) -> usize {
         match &self.sys.nonlocal {
-            Some(nl) => nl.pattern.n(),
+            Some(nl) => nl.len(),
             None => 3 * self.sys.scene.len(),
         }
     }
@@ -578,8 +597,13 @@ impl Problem for EquilibriumProblem<'_> {
     }
 
     fn pattern(&self) -> Arc<CscPattern> {
-        match &self.sys.nonlocal {
-            Some(nl) => nl.pattern.clone(),
+        let s = self.sys;
+        match &s.nonlocal {
+            Some(nl) => {
+                let coupling = s.law.nonlocal().expect("per-particle law");
+                nl.pattern(&s.scene, s.law.as_ref(), coupling, &s.list, s.kappa())
+                    .clone()
+            }
             None => self.sys.pairwise_layout().pattern.clone(),
         }
     }

@@ -6,7 +6,7 @@ use grainpress_core::{Material, Real, Vec3};
 use grainpress_geom::Wall;
 use grainpress_law_hertz::Hertz;
 use grainpress_model::{Scene, System, SystemConfig};
-use grainpress_solver::{Backtracking, FaerCholesky, Newton, Problem};
+use grainpress_solver::{Backtracking, LinearSolvers, Newton, Problem};
 
 const R: Real = 1.25e-4;
 const MAT: Material = Material {
@@ -48,7 +48,7 @@ fn nh_pair() -> Real {
 fn solve(sys: &mut System) -> grainpress_model::SolveReport {
     let rep = sys.solve(
         &Newton::<Backtracking>::default(),
-        &mut FaerCholesky::default(),
+        &mut LinearSolvers::default(),
     );
     assert!(rep.outcome.converged(), "{:?}", rep.outcome);
     rep

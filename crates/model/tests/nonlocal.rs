@@ -10,7 +10,7 @@ use grainpress_geom::Wall;
 use grainpress_law_hertz::Hertz;
 use grainpress_law_nonlocal::Nonlocal;
 use grainpress_model::{Other, Scene, System, SystemConfig};
-use grainpress_solver::{FaerCholesky, FaerLu, Newton, Problem};
+use grainpress_solver::{LinearSolvers, Newton, Problem};
 
 const R: Real = 1.25e-4;
 
@@ -69,7 +69,11 @@ fn plates(d: Real, nu: Real, law: Box<dyn ContactLaw>) -> System {
         materials: vec![mat(nu)],
         walls,
     };
-    System::new(scene, law, SystemConfig::default())
+    // At d/R = 1e-3 the force is 5e-5 E* R^2, where the default absolute floor (1e-12 E* R^2)
+    // would allow 2e-8 relative: lower it so the 1e-8 checks are what the tolerance promises.
+    let mut config = SystemConfig::default();
+    config.tolerance.absolute = 1e-20;
+    System::new(scene, law, config)
 }
 
 #[test]
@@ -78,7 +82,7 @@ fn sphere_between_plates_matches_the_closed_form() {
         for d_over_r in [0.001, 0.01, 0.05, 0.1] {
             let d = d_over_r * R;
             let mut sys = plates(d, nu, Box::new(Nonlocal::new(NonlocalForm::SelfTerm, 1.0)));
-            let rep = sys.solve(&Newton::default(), &mut FaerLu::default());
+            let rep = sys.solve(&Newton::default(), &mut LinearSolvers::default());
             assert!(rep.outcome.converged(), "{:?}", rep.outcome);
             let p = wall_force(&sys, "top");
             let law = Nonlocal::new(NonlocalForm::SelfTerm, 1.0);
@@ -209,7 +213,7 @@ fn boxed(law: Box<dyn ContactLaw>) -> System {
 fn both_forms_reach_the_same_equilibrium() {
     let solve = |form| {
         let mut s = boxed(Box::new(Nonlocal::new(form, 1.0)));
-        let rep = s.solve(&Newton::default(), &mut FaerLu::default());
+        let rep = s.solve(&Newton::default(), &mut LinearSolvers::default());
         assert!(rep.outcome.converged(), "{form:?}: {:?}", rep.outcome);
         s
     };
@@ -238,9 +242,9 @@ fn zero_scale_reproduces_hertz() {
 
 /// Solves a nonlocal system (LU) and a Hertz one (Cholesky), both to convergence.
 fn solve_nonlocal_and_hertz(nonlocal: &mut System, hertz: &mut System) {
-    let nl = nonlocal.solve(&Newton::default(), &mut FaerLu::default());
+    let nl = nonlocal.solve(&Newton::default(), &mut LinearSolvers::default());
     assert!(nl.outcome.converged(), "nonlocal: {:?}", nl.outcome.status);
-    let hz = hertz.solve(&Newton::default(), &mut FaerCholesky::default());
+    let hz = hertz.solve(&Newton::default(), &mut LinearSolvers::default());
     assert!(hz.outcome.converged(), "hertz: {:?}", hz.outcome.status);
 }
 

@@ -6,7 +6,7 @@ use grainpress_core::{Material, Real, Vec3};
 use grainpress_geom::Wall;
 use grainpress_law_hertz::Hertz;
 use grainpress_model::{RelaxConfig, Scene, SolveReport, System, SystemConfig};
-use grainpress_solver::{Backtracking, FaerCholesky, Newton};
+use grainpress_solver::{Backtracking, LinearSolvers, Newton};
 
 const R: Real = 1.25e-4;
 const MAT: Material = Material {
@@ -32,7 +32,7 @@ fn system(centers: Vec<Vec3>, walls: Vec<Wall>, relax: RelaxConfig) -> System {
 fn solve(sys: &mut System) -> SolveReport {
     let rep = sys.solve(
         &Newton::<Backtracking>::default(),
-        &mut FaerCholesky::default(),
+        &mut LinearSolvers::default(),
     );
     assert!(rep.outcome.converged(), "{:?}", rep.outcome);
     rep

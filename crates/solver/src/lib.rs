@@ -14,6 +14,8 @@ pub mod newton;
 pub mod sparse;
 
 pub use line_search::{Backtracking, LineSearch, Trial};
-pub use linear::{FaerCholesky, FaerLu, LinearCounters, LinearError, LinearSolver, Pruned};
+pub use linear::{
+    FaerCholesky, FaerLu, LinearCounters, LinearError, LinearSolver, LinearSolvers, Pruned,
+};
 pub use newton::{Damping, Evaluation, Newton, NewtonConfig, Outcome, PhaseTimes, Problem, Status};
 pub use sparse::CscPattern;

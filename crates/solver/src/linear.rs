@@ -243,6 +243,58 @@ impl LinearSolver for FaerLu {
 /// Factorises only the structurally needed part of the matrix: the entries that are
 /// nonzero in the values handed to `factor`, plus the diagonal.
 ///
+/// The linear solvers of a run, one for each kind of system: a problem gets the one for its
+/// symmetry ([`LinearSolvers::for_problem`]). A pairwise law needs only the symmetric one;
+/// the staggered solve of a law that couples all contacts of a particle uses both.
+pub struct LinearSolvers {
+    /// For symmetric systems stored as their lower triangle.
+    pub symmetric: Box<dyn LinearSolver>,
+    /// For general systems stored in full.
+    pub general: Box<dyn LinearSolver>,
+}
+
+impl Default for LinearSolvers {
+    /// faer's sparse Cholesky and LU, each on the closed contacts only ([`Pruned`]).
+    fn default() -> Self {
+        Self {
+            symmetric: Box::new(Pruned::new(FaerCholesky::default())),
+            general: Box::new(Pruned::new(FaerLu::default())),
+        }
+    }
+}
+
+impl LinearSolvers {
+    /// The solver for a system of the given symmetry.
+    pub fn for_problem(&mut self, symmetric: bool) -> &mut dyn LinearSolver {
+        if symmetric {
+            self.symmetric.as_mut()
+        } else {
+            self.general.as_mut()
+        }
+    }
+
+    /// Work of both solvers together.
+    pub fn counters(&self) -> LinearCounters {
+        let mut c = self.symmetric.counters().clone();
+        c.accumulate(self.general.counters());
+        c
+    }
+
+    /// Names of the solvers that did any work, for reports.
+    pub fn names(&self) -> String {
+        let used: Vec<&str> = [self.symmetric.as_ref(), self.general.as_ref()]
+            .into_iter()
+            .filter(|l| l.counters().numeric > 0)
+            .map(|l| l.name())
+            .collect();
+        if used.is_empty() {
+            self.symmetric.name().to_string()
+        } else {
+            used.join("+")
+        }
+    }
+}
+
 /// A contact problem's pattern holds every candidate pair of the neighbour list, but only
 /// closed contacts contribute; below jamming most candidates are open and the matrix is
 /// nearly diagonal, while the full pattern's fill costs as much as a jammed bed. The symbolic
