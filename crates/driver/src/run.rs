@@ -409,8 +409,8 @@ pub fn report(res: &RunResult, out: &Path) -> String {
     if let Some(stop) = &s.stopped {
         let _ = writeln!(
             t,
-            "stopped at step {}: {:?} after {} iterations, residual {:.3e} (error measure {:.3e}); outputs hold the last converged step",
-            stop.step, stop.status, stop.iterations, stop.residual, stop.error
+            "stopped at step {}: {:?} after {} iterations, residual {:.3e} (error measure {:.3e}), largest imbalance at particles {:?}; outputs hold the last converged step",
+            stop.step, stop.status, stop.iterations, stop.residual, stop.error, stop.particles
         );
     }
     let _ = writeln!(t, "outputs in {}", out.display());

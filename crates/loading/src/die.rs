@@ -168,6 +168,18 @@ pub struct StepRecord {
     pub rebuilds: usize,
 }
 
+/// Particles named in a [`Stop`].
+const REPORTED_PARTICLES: usize = 5;
+
+/// The `count` particles with the largest net force, largest first.
+fn most_unbalanced(system: &System, count: usize) -> Vec<u32> {
+    let f = system.imbalance();
+    let mut idx: Vec<u32> = (0..f.len() as u32).collect();
+    idx.sort_by(|a, b| f[*b as usize].norm().total_cmp(&f[*a as usize].norm()));
+    idx.truncate(count);
+    idx
+}
+
 /// Why a die compaction stopped before its last step.
 #[derive(Clone, Debug, Serialize)]
 pub struct Stop {
@@ -181,6 +193,9 @@ pub struct Stop {
     pub residual: Real,
     /// Convergence measure at the end of the last attempt.
     pub error: Real,
+    /// The particles with the largest force imbalance at the end of the last attempt,
+    /// largest first (where the equilibrium was lost).
+    pub particles: Vec<u32>,
 }
 
 /// Summary of a compaction.
@@ -251,6 +266,7 @@ where
         let mut cuts = 0;
         let mut done: Option<(usize, SolveReport)> = None;
         let mut last_fail: Option<SolveReport> = None;
+        let mut last_worst: Vec<u32> = Vec::new();
         while cuts <= cfg.max_cuts {
             let parts = 1usize << cuts;
             system.restore_state(&saved);
@@ -275,6 +291,7 @@ where
                 if !rep.outcome.converged() {
                     ok = false;
                     last_fail = Some(rep);
+                    last_worst = most_unbalanced(system, REPORTED_PARTICLES);
                     break;
                 }
                 // Secant predictor input: the increment of this (sub-)step, scaled per dh.
@@ -341,6 +358,7 @@ where
                         .copied()
                         .unwrap_or(Real::NAN),
                     error: f.outcome.final_error(),
+                    particles: std::mem::take(&mut last_worst),
                 });
                 tracing::error!(
                     step,

@@ -122,6 +122,47 @@ impl Sink<'_> {
     }
 }
 
+/// The right-hand side of (2b) as a linear map of the contact forces, gamma = W P, with the
+/// directions and contact radii of the state it was taken at. Relaxation updates the gammas
+/// through it at every iteration and retakes it at every convergence check: the weights
+/// change with the angles and contact radii, slowly, while the forces change at once.
+#[derive(Clone, Debug, Default)]
+pub struct GammaWeights {
+    /// Start of each contact's row in `cols`/`values`.
+    row_ptr: Vec<usize>,
+    cols: Vec<u32>,
+    values: Vec<Real>,
+    /// Coefficient of the contact's own force (the self term).
+    own: Vec<Real>,
+}
+
+impl GammaWeights {
+    /// True when no weights were taken (a pairwise law).
+    pub fn is_empty(&self) -> bool {
+        self.own.is_empty()
+    }
+
+    /// Sets `gammas` to W `forces` (both by candidate contact); does nothing when empty.
+    pub fn apply(&self, forces: &[Real], gammas: &mut [Real]) {
+        for (c, g) in gammas.iter_mut().enumerate().take(self.own.len()) {
+            let (a, b) = (self.row_ptr[c], self.row_ptr[c + 1]);
+            *g = self.own[c] * forces[c]
+                + self.cols[a..b]
+                    .iter()
+                    .zip(&self.values[a..b])
+                    .map(|(k, w)| w * forces[*k as usize])
+                    .sum::<Real>();
+        }
+    }
+
+    fn clear(&mut self) {
+        self.row_ptr.clear();
+        self.cols.clear();
+        self.values.clear();
+        self.own.clear();
+    }
+}
+
 /// Totals of one evaluation.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct NonlocalTotals {
@@ -205,6 +246,7 @@ impl NonlocalLayout {
                 &mut r,
                 &mut Sink::Record(&mut entries),
                 Tangent::Exact,
+                None,
             );
             let recorded = entries[dim..].to_vec();
             let pattern = CscPattern::from_entries(dim, entries);
@@ -249,14 +291,53 @@ impl NonlocalLayout {
                     jac: j,
                     next: 0,
                 };
-                let t = self.assemble(scene, law, nl, list, kappa, u, r, &mut sink, tangent);
+                let t = self.assemble(scene, law, nl, list, kappa, u, r, &mut sink, tangent, None);
                 if let Sink::Scatter { next, .. } = sink {
                     debug_assert_eq!(next, plan.slots.len());
                 }
                 t
             }
-            None => self.assemble(scene, law, nl, list, kappa, u, r, &mut Sink::None, tangent),
+            None => self.assemble(
+                scene,
+                law,
+                nl,
+                list,
+                kappa,
+                u,
+                r,
+                &mut Sink::None,
+                tangent,
+                None,
+            ),
         }
+    }
+
+    /// [`NonlocalLayout::evaluate`] of the residual alone, also taking the [`GammaWeights`]
+    /// of the state (over the contacts closed in it).
+    #[allow(clippy::too_many_arguments)]
+    pub fn residual_and_weights(
+        &self,
+        scene: &Scene,
+        law: &dyn ContactLaw,
+        nl: &dyn NonlocalCoupling,
+        list: &ContactList,
+        kappa: Real,
+        u: &[Real],
+        r: &mut [Real],
+        weights: &mut GammaWeights,
+    ) -> NonlocalTotals {
+        self.assemble(
+            scene,
+            law,
+            nl,
+            list,
+            kappa,
+            u,
+            r,
+            &mut Sink::None,
+            Tangent::Exact,
+            Some(weights),
+        )
     }
 
     #[allow(clippy::too_many_arguments)]
@@ -271,6 +352,7 @@ impl NonlocalLayout {
         r: &mut [Real],
         sink: &mut Sink<'_>,
         tangent: Tangent,
+        mut weights: Option<&mut GammaWeights>,
     ) -> NonlocalTotals {
         let off = self.offset;
         let x = |i: usize| Vec3::new(u[3 * i], u[3 * i + 1], u[3 * i + 2]);
@@ -364,9 +446,16 @@ impl NonlocalLayout {
             NonlocalForm::Paper => 1.0,
         };
         let scale = nl.scale();
+        if let Some(w) = weights.as_deref_mut() {
+            w.clear();
+            w.own.resize(list.len(), 0.0);
+        }
         for (ci, c) in list.contacts.iter().enumerate() {
             let gc = &geo[ci];
             let row = off + ci;
+            if let Some(w) = weights.as_deref_mut() {
+                w.row_ptr.push(w.cols.len());
+            }
             let mut value = gamma(ci);
             sink.push(row, row, kappa);
             let mut sides = [None, None];
@@ -387,6 +476,9 @@ impl NonlocalLayout {
                 // Self part (self-term form).
                 if sigma == 0.0 {
                     value -= f * gc.p * s.value;
+                    if let Some(w) = weights.as_deref_mut() {
+                        w.own[ci] += f * s.value;
+                    }
                     d_gamma_c += gc.k * s.value + gc.p * s.derivative * dalpha;
                 }
                 for side in &self.sides[p] {
@@ -415,6 +507,10 @@ impl NonlocalLayout {
                     };
                     let coef = w - sigma * s.value * mu;
                     value -= f * gk.p * coef;
+                    if let Some(wt) = weights.as_deref_mut() {
+                        wt.cols.push(k as u32);
+                        wt.values.push(f * coef);
+                    }
                     if !jacobian {
                         continue;
                     }
@@ -458,6 +554,9 @@ impl NonlocalLayout {
             r[row] = kappa * value;
             tot.gamma_residual = tot.gamma_residual.max(value.abs());
             tot.gamma_force_residual = tot.gamma_force_residual.max(value.abs() * gc.k);
+        }
+        if let Some(w) = weights {
+            w.row_ptr.push(w.cols.len());
         }
         tot
     }

@@ -15,6 +15,7 @@ use grainpress_core::{Real, Vec3};
 use serde::{Deserialize, Serialize};
 
 use crate::contacts::{ContactList, Other};
+use crate::nonlocal::GammaWeights;
 use crate::scene::Scene;
 
 /// Settings of the relaxation run before each Newton solve (pairwise laws).
@@ -82,6 +83,8 @@ pub(crate) struct Fire {
     velocity: Vec<Vec3>,
     force: Vec<Vec3>,
     stiffness: Vec<Real>,
+    /// Normal force of each candidate contact (per-particle laws).
+    contact_force: Vec<Real>,
     dt: Real,
     alpha: Real,
     positive: usize,
@@ -110,6 +113,7 @@ impl Fire {
             velocity: vec![Vec3::zeros(); n],
             force: vec![Vec3::zeros(); n],
             stiffness: vec![0.0; n],
+            contact_force: Vec::new(),
             dt: DT_START,
             alpha: ALPHA_START,
             positive: 0,
@@ -123,8 +127,9 @@ impl Fire {
     /// convergence measure and the largest imbalance over the mean contact force,
     /// `stale(centers)` tells when the list no longer covers the positions; no particle
     /// moves more than `trust` per iteration; the measure is taken every `check_every`
-    /// iterations. `shift[c]`, if not empty, raises the overlap of candidate `c` (the gammas
-    /// of a per-particle law), and `error` may update it.
+    /// iterations. `shift[c]`, if not empty, raises the overlap of candidate `c`: the gammas
+    /// of a per-particle law, which `error` may update and which follow the forces through
+    /// `weights` at every iteration (`error` retakes them; empty for a pairwise law).
     #[allow(clippy::too_many_arguments)]
     pub(crate) fn run(
         &mut self,
@@ -136,26 +141,28 @@ impl Fire {
         cfg: &RelaxConfig,
         trust: Real,
         check_every: usize,
-        error: &mut dyn FnMut(&[Vec3], &mut [Real]) -> (Real, Real),
+        weights: &mut GammaWeights,
+        error: &mut dyn FnMut(&[Vec3], &mut [Real], &mut GammaWeights) -> (Real, Real),
         stale: &dyn Fn(&[Vec3]) -> bool,
     ) -> Stop {
         // Records the measure; returns whether FIRE is done and the imbalance ratio.
-        let mut check = |fire: &mut Self, centers: &[Vec3], shift: &mut [Real]| {
-            let (e, ratio) = error(centers, shift);
-            fire.errors.push(e);
-            (e <= 1.0 || ratio <= cfg.handover, ratio)
-        };
+        let mut check =
+            |fire: &mut Self, centers: &[Vec3], shift: &mut [Real], weights: &mut GammaWeights| {
+                let (e, ratio) = error(centers, shift, weights);
+                fire.errors.push(e);
+                (e <= 1.0 || ratio <= cfg.handover, ratio)
+            };
         let window = (cfg.window / check_every).max(1);
-        if check(self, centers, shift).0 {
+        if check(self, centers, shift, weights).0 {
             return Stop::Converged;
         }
         loop {
             if self.iterations >= cfg.max_iterations {
                 return Stop::Stalled;
             }
-            self.step(scene, law, list, shift, centers, trust);
+            self.step(scene, law, list, shift, weights, centers, trust);
             if self.iterations.is_multiple_of(check_every) {
-                let (done, ratio) = check(self, centers, shift);
+                let (done, ratio) = check(self, centers, shift, weights);
                 if done {
                     return Stop::Converged;
                 }
@@ -190,10 +197,15 @@ impl Fire {
         scene: &Scene,
         law: &dyn ContactLaw,
         list: &ContactList,
-        shift: &[Real],
+        shift: &mut [Real],
+        weights: &GammaWeights,
         centers: &mut [Vec3],
         trust: Real,
     ) {
+        let per_contact = !weights.is_empty();
+        if per_contact {
+            self.contact_force.resize(list.len(), 0.0);
+        }
         forces(
             scene,
             law,
@@ -202,7 +214,11 @@ impl Fire {
             centers,
             &mut self.force,
             &mut self.stiffness,
+            per_contact.then_some(&mut self.contact_force[..]),
         );
+        if per_contact {
+            weights.apply(&self.contact_force, shift);
+        }
         self.iterations += 1;
         let kmax = self.stiffness.iter().copied().fold(0.0, Real::max);
         if kmax == 0.0 {
@@ -271,9 +287,13 @@ fn forces(
     centers: &[Vec3],
     force: &mut [Vec3],
     stiffness: &mut [Real],
+    mut contact_force: Option<&mut [Real]>,
 ) {
     force.iter_mut().for_each(|f| *f = Vec3::zeros());
     stiffness.iter_mut().for_each(|k| *k = 0.0);
+    if let Some(p) = contact_force.as_deref_mut() {
+        p.iter_mut().for_each(|p| *p = 0.0);
+    }
     for (ci, c) in list.contacts.iter().enumerate() {
         let i = c.i as usize;
         let xi = centers[i];
@@ -287,6 +307,9 @@ fn forces(
                     continue;
                 }
                 let nf = law.normal_force(&c.pair, h);
+                if let Some(p) = contact_force.as_deref_mut() {
+                    p[ci] = nf.force;
+                }
                 let f = d * (nf.force / dist);
                 force[i] += f;
                 force[j] -= f;
@@ -300,6 +323,9 @@ fn forces(
                     continue;
                 }
                 let nf = law.normal_force(&c.pair, h);
+                if let Some(p) = contact_force.as_deref_mut() {
+                    p[ci] = nf.force;
+                }
                 force[i] += wall.normal_at(&xi) * nf.force;
                 stiffness[i] += nf.stiffness;
             }

@@ -13,7 +13,7 @@ use grainpress_solver::{
 use serde::{Deserialize, Serialize};
 
 use crate::contacts::{ContactList, Other};
-use crate::nonlocal::NonlocalLayout;
+use crate::nonlocal::{GammaWeights, NonlocalLayout};
 use crate::pairwise::{self, PairwiseLayout};
 use crate::relax::{CHECK_EVERY, COUPLED_CHECK_EVERY, Fire, RelaxConfig, Stop};
 use crate::scene::Scene;
@@ -398,6 +398,7 @@ impl System {
             None => CHECK_EVERY,
         };
         let mut fire = Fire::new(self.scene.len());
+        let mut weights = GammaWeights::default();
         let mut gammas = std::mem::take(&mut self.gammas);
         loop {
             let mut centers = self.scene.centers.clone();
@@ -406,12 +407,12 @@ impl System {
             let mut r = vec![0.0; u.len()];
             let stop = {
                 let mut p = EquilibriumProblem::new(self);
-                let mut error = |c: &[Vec3], g: &mut [Real]| {
+                let mut error = |c: &[Vec3], g: &mut [Real], w: &mut GammaWeights| {
                     for (k, x) in c.iter().enumerate() {
                         u[3 * k..3 * k + 3].copy_from_slice(x.as_slice());
                     }
                     u[n3..].copy_from_slice(g);
-                    let (e, ratio) = p.measure(&u, &mut r, None);
+                    let (e, ratio) = p.measure_with(&u, &mut r, w);
                     if e.error > 1.0 {
                         // r = kappa (gamma - rhs of (2b)).
                         for (gi, ri) in g.iter_mut().zip(&r[n3..]) {
@@ -430,6 +431,7 @@ impl System {
                     &cfg,
                     trust,
                     check_every,
+                    &mut weights,
                     &mut error,
                     &|c: &[Vec3]| list.is_stale_for(c),
                 )
@@ -556,22 +558,35 @@ impl EquilibriumProblem<'_> {
         r: &mut [Real],
         jac: Option<&mut [Real]>,
         tangent: Tangent,
+        weights: Option<&mut GammaWeights>,
     ) -> (Option<Real>, Real, usize, Real) {
         let s = self.sys;
         match &s.nonlocal {
             Some(nl) => {
                 let coupling = s.law.nonlocal().expect("per-particle law");
-                let t = nl.evaluate(
-                    &s.scene,
-                    s.law.as_ref(),
-                    coupling,
-                    &s.list,
-                    s.kappa(),
-                    u,
-                    r,
-                    jac,
-                    tangent,
-                );
+                let t = match (jac, weights) {
+                    (None, Some(w)) => nl.residual_and_weights(
+                        &s.scene,
+                        s.law.as_ref(),
+                        coupling,
+                        &s.list,
+                        s.kappa(),
+                        u,
+                        r,
+                        w,
+                    ),
+                    (jac, _) => nl.evaluate(
+                        &s.scene,
+                        s.law.as_ref(),
+                        coupling,
+                        &s.list,
+                        s.kappa(),
+                        u,
+                        r,
+                        jac,
+                        tangent,
+                    ),
+                };
                 self.last_clamped = t.clamped_particle.map(|p| (t.clamped, p));
                 (None, t.force_sum, t.closed, t.gamma_force_residual)
             }
@@ -627,7 +642,7 @@ impl Problem for EquilibriumProblem<'_> {
             return false;
         }
         let mut r = vec![0.0; u.len()];
-        self.assemble(u, &mut r, Some(jacobian), Tangent::Material);
+        self.assemble(u, &mut r, Some(jacobian), Tangent::Material, None);
         true
     }
 
@@ -649,9 +664,31 @@ impl EquilibriumProblem<'_> {
         r: &mut [Real],
         jac: Option<&mut [Real]>,
     ) -> (Evaluation, Real) {
+        self.scored(u, r, jac, None)
+    }
+
+    /// [`EquilibriumProblem::measure`] of the residual alone, also taking the gamma weights
+    /// of a per-particle law (left empty for a pairwise one).
+    fn measure_with(
+        &mut self,
+        u: &[Real],
+        r: &mut [Real],
+        weights: &mut GammaWeights,
+    ) -> (Evaluation, Real) {
+        self.scored(u, r, None, Some(weights))
+    }
+
+    fn scored(
+        &mut self,
+        u: &[Real],
+        r: &mut [Real],
+        jac: Option<&mut [Real]>,
+        weights: Option<&mut GammaWeights>,
+    ) -> (Evaluation, Real) {
         let s = self.sys;
         let n3 = 3 * s.scene.len();
-        let (energy, force_sum, closed, gamma_force) = self.assemble(u, r, jac, s.config.tangent);
+        let (energy, force_sum, closed, gamma_force) =
+            self.assemble(u, r, jac, s.config.tangent, weights);
         let max_imbalance = r[..n3]
             .chunks(3)
             .map(|c| (c[0] * c[0] + c[1] * c[1] + c[2] * c[2]).sqrt())

@@ -259,3 +259,56 @@ fn wide_margin_system(scene: Scene, law: Box<dyn ContactLaw>) -> System {
         },
     )
 }
+
+/// The gamma weights relaxation updates the gammas with reproduce the right-hand side of
+/// (2b) at the state they are taken at, in both forms.
+#[test]
+fn gamma_weights_reproduce_the_right_hand_side_of_2b() {
+    use grainpress_geom::NeighbourSearch;
+    use grainpress_model::ContactList;
+    use grainpress_model::nonlocal::{GammaWeights, NonlocalLayout};
+    for form in [NonlocalForm::SelfTerm, NonlocalForm::Paper] {
+        let law = Nonlocal::new(form, 1.0);
+        let sys = cluster(Box::new(Nonlocal::new(form, 1.0)), 3.5 * R);
+        let scene = &sys.scene;
+        let list = ContactList::build(scene, &mut NeighbourSearch::new(), 0.5 * R);
+        let layout = NonlocalLayout::new(scene.len(), &list);
+        let n3 = 3 * scene.len();
+        let mut u: Vec<Real> = scene.centers.iter().flat_map(|x| [x.x, x.y, x.z]).collect();
+        u.extend((0..list.len()).map(|k| 1e-3 * R * (1.0 + (k as Real).sin())));
+        let kappa = scene.force_scale() / scene.mean_radius();
+        let mut r = vec![0.0; u.len()];
+        let mut w = GammaWeights::default();
+        layout.residual_and_weights(scene, &law, &law, &list, kappa, &u, &mut r, &mut w);
+        // Contact forces at the raised overlaps.
+        let forces: Vec<Real> = list
+            .contacts
+            .iter()
+            .enumerate()
+            .map(|(c, ct)| {
+                let i = ct.i as usize;
+                let h_geom = match ct.other {
+                    Other::Particle(j) => {
+                        scene.radii[i] + scene.radii[j as usize]
+                            - (scene.centers[i] - scene.centers[j as usize]).norm()
+                    }
+                    Other::Wall(k) => {
+                        scene.radii[i] - scene.walls[k as usize].signed_distance(&scene.centers[i])
+                    }
+                };
+                law.normal_force(&ct.pair, h_geom + u[n3 + c]).force
+            })
+            .collect();
+        let closed = forces.iter().filter(|p| **p > 0.0).count();
+        assert!(closed >= 6, "{closed} closed contacts");
+        let mut gammas = vec![0.0; list.len()];
+        w.apply(&forces, &mut gammas);
+        for (c, g) in gammas.iter().enumerate() {
+            let rhs = u[n3 + c] - r[n3 + c] / kappa;
+            assert!(
+                (g - rhs).abs() <= 1e-12 * rhs.abs().max(1e-6 * R),
+                "{form:?} contact {c}: {g} vs {rhs}"
+            );
+        }
+    }
+}
