@@ -12,6 +12,7 @@ pub mod bench;
 pub mod dataset;
 pub mod die;
 pub mod plates;
+pub mod plot;
 pub mod svg;
 pub mod table;
 

@@ -19,6 +19,10 @@ const USAGE: &str = "usage:
       one whole die-compaction run of the config (release build), recorded with the machine and
       the command in target/bench/<config-name>.json (wall time, peak memory, steps, Newton
       iterations per step, cut-backs, seconds per phase)
+  cargo xtask plot <out-dir> <label>=<run-dir or steps.csv>... [--at 0.6,0.7,0.8,0.9,1.0]
+      Z, punch and die-wall pressure against relative density for the runs, as z.svg,
+      punch.svg and die_wall.svg in out-dir, and a Markdown table at the densities (printed and
+      written to out-dir/table.md)
   cargo xtask test
       cargo nextest run --workspace --all-targets --cargo-profile ci (or cargo test), the doctests,
       then validate";
@@ -214,6 +218,45 @@ fn main() -> Result<()> {
             let command = format!("cargo xtask {}", args.join(" "));
             let (path, line) = xtask::bench::bench(Path::new(config), &workspace_root(), &command)?;
             println!("{line}\nwrote {}", path.display());
+            Ok(())
+        }
+        Some("plot") => {
+            let mut at = vec![0.6, 0.65, 0.7, 0.8, 0.9, 1.0];
+            let mut rest = Vec::new();
+            let mut it = args[1..].iter();
+            while let Some(a) = it.next() {
+                if a == "--at" {
+                    let v = it.next().context("--at needs a list of densities")?;
+                    at = v
+                        .split(',')
+                        .map(|x| {
+                            x.trim()
+                                .parse::<f64>()
+                                .with_context(|| format!("--at: `{x}` is not a number"))
+                        })
+                        .collect::<Result<_>>()?;
+                } else {
+                    rest.push(a.as_str());
+                }
+            }
+            let [out, specs @ ..] = rest.as_slice() else {
+                bail!("plot needs an output folder and runs\n{USAGE}");
+            };
+            if specs.is_empty() {
+                bail!("plot needs at least one label=run\n{USAGE}");
+            }
+            let runs = specs
+                .iter()
+                .map(|s| xtask::plot::Run::read(s))
+                .collect::<Result<Vec<_>>>()?;
+            let out = Path::new(out);
+            let table = xtask::plot::plot(&runs, out, &at)?;
+            std::fs::write(out.join("table.md"), &table)
+                .with_context(|| format!("writing {}", out.join("table.md").display()))?;
+            println!(
+                "{table}wrote z.svg, punch.svg, die_wall.svg and table.md in {}",
+                out.display()
+            );
             Ok(())
         }
         Some("-h" | "--help") | None => {

@@ -1,0 +1,237 @@
+//! `cargo xtask plot`: the curves of one or more die runs against relative density, from
+//! their `steps.csv` (coordination number, punch and die-wall pressure), as SVG, and a
+//! table of the same at chosen densities.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use plotters::prelude::*;
+
+/// One run: its label and its rows (rho, Z, Z of non-rattlers, punch and die-wall pressure).
+pub struct Run {
+    /// Legend label.
+    pub label: String,
+    rows: Vec<Row>,
+}
+
+#[derive(Clone, Copy)]
+struct Row {
+    rho: f64,
+    z: f64,
+    punch: f64,
+    die: f64,
+}
+
+const COLOURS: [RGBColor; 6] = [
+    RGBColor(31, 119, 180),
+    RGBColor(214, 39, 40),
+    RGBColor(44, 160, 44),
+    RGBColor(148, 103, 189),
+    RGBColor(255, 127, 14),
+    RGBColor(23, 190, 207),
+];
+
+impl Run {
+    /// Reads `label=path/steps.csv` (or a run folder holding `steps.csv`).
+    pub fn read(spec: &str) -> Result<Self> {
+        let Some((label, path)) = spec.split_once('=') else {
+            bail!("run `{spec}`: expected label=path/to/steps.csv");
+        };
+        let mut path = PathBuf::from(path);
+        if path.is_dir() {
+            path.push("steps.csv");
+        }
+        let mut rdr =
+            csv::Reader::from_path(&path).with_context(|| format!("reading {}", path.display()))?;
+        let head = rdr.headers()?.clone();
+        let col = |name: &str| {
+            head.iter()
+                .position(|h| h == name)
+                .with_context(|| format!("{}: no column `{name}`", path.display()))
+        };
+        let (rho, z, punch, die) = (
+            col("rho")?,
+            col("z_mech")?,
+            col("punch_pressure_pa")?,
+            col("die_wall_pressure_pa")?,
+        );
+        let mut rows = Vec::new();
+        for (line, rec) in rdr.records().enumerate() {
+            let rec = rec?;
+            let get = |k: usize, name: &str| -> Result<f64> {
+                rec[k].parse().with_context(|| {
+                    format!(
+                        "{} line {}: `{name}` = `{}` is not a number",
+                        path.display(),
+                        line + 2,
+                        &rec[k]
+                    )
+                })
+            };
+            rows.push(Row {
+                rho: get(rho, "rho")?,
+                z: get(z, "z_mech")?,
+                punch: get(punch, "punch_pressure_pa")?,
+                die: get(die, "die_wall_pressure_pa")?,
+            });
+        }
+        if rows.is_empty() {
+            bail!("{}: no steps", path.display());
+        }
+        Ok(Self {
+            label: label.to_string(),
+            rows,
+        })
+    }
+
+    /// Linear interpolation of a column at `rho` (None outside the run).
+    fn at(&self, rho: f64, f: impl Fn(&Row) -> f64) -> Option<f64> {
+        self.rows.windows(2).find_map(|w| {
+            let (a, b) = (w[0], w[1]);
+            (a.rho <= rho && rho <= b.rho && b.rho > a.rho).then(|| {
+                let t = (rho - a.rho) / (b.rho - a.rho);
+                f(&a) + t * (f(&b) - f(&a))
+            })
+        })
+    }
+}
+
+/// Writes `z.svg`, `punch.svg` and `die_wall.svg` into `out`; returns the table (Markdown)
+/// of Z and pressures at `densities`.
+pub fn plot(runs: &[Run], out: &Path, densities: &[f64]) -> Result<String> {
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let rho_lo = runs
+        .iter()
+        .flat_map(|r| r.rows.iter().map(|x| x.rho))
+        .fold(f64::INFINITY, f64::min);
+    let rho_hi = runs
+        .iter()
+        .flat_map(|r| r.rows.iter().map(|x| x.rho))
+        .fold(0.0, f64::max);
+    chart(
+        runs,
+        &out.join("z.svg"),
+        "Coordination number",
+        "Z (mechanical)",
+        (rho_lo, rho_hi),
+        false,
+        |r| r.z,
+    )?;
+    chart(
+        runs,
+        &out.join("punch.svg"),
+        "Punch pressure",
+        "punch pressure (Pa)",
+        (rho_lo, rho_hi),
+        true,
+        |r| r.punch,
+    )?;
+    chart(
+        runs,
+        &out.join("die_wall.svg"),
+        "Die-wall pressure",
+        "die-wall pressure (Pa)",
+        (rho_lo, rho_hi),
+        true,
+        |r| r.die,
+    )?;
+    let mut t = String::from("| rho |");
+    for r in runs {
+        let _ = write!(
+            t,
+            " Z {0} | punch {0} (MPa) | die wall {0} (MPa) |",
+            r.label
+        );
+    }
+    t.push_str("\n|---|");
+    t.push_str(&"---|---|---|".repeat(runs.len()));
+    t.push('\n');
+    for &rho in densities {
+        let _ = write!(t, "| {rho:.2} |");
+        for r in runs {
+            let cell = |v: Option<f64>, scale: f64, digits: usize| {
+                v.map_or("–".to_string(), |v| format!("{:.*}", digits, v / scale))
+            };
+            let _ = write!(
+                t,
+                " {} | {} | {} |",
+                cell(r.at(rho, |x| x.z), 1.0, 2),
+                cell(r.at(rho, |x| x.punch), 1e6, 3),
+                cell(r.at(rho, |x| x.die), 1e6, 3)
+            );
+        }
+        t.push('\n');
+    }
+    Ok(t)
+}
+
+/// One chart of a column against rho; `log` for a logarithmic y axis (only positive values
+/// are drawn).
+fn chart(
+    runs: &[Run],
+    path: &Path,
+    title: &str,
+    y_label: &str,
+    (x0, x1): (f64, f64),
+    log: bool,
+    f: impl Fn(&Row) -> f64 + Copy,
+) -> Result<()> {
+    let values = || {
+        runs.iter()
+            .flat_map(|r| r.rows.iter().map(f))
+            .filter(|v| v.is_finite() && (!log || *v > 0.0))
+    };
+    let (lo, hi) = (
+        values().fold(f64::INFINITY, f64::min),
+        values().fold(0.0, f64::max),
+    );
+    if !lo.is_finite() {
+        bail!("{title}: nothing to plot");
+    }
+    let root = SVGBackend::new(path, (760, 480)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let mut builder = ChartBuilder::on(&root);
+    builder
+        .caption(title, ("sans-serif", 20))
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(70);
+    // The same drawing on a linear or a logarithmic axis (two chart types).
+    macro_rules! draw {
+        ($chart:expr) => {{
+            let mut chart = $chart;
+            chart
+                .configure_mesh()
+                .x_desc("relative density")
+                .y_desc(y_label)
+                .draw()?;
+            for (k, run) in runs.iter().enumerate() {
+                let colour = COLOURS[k % COLOURS.len()];
+                let pts: Vec<(f64, f64)> = run
+                    .rows
+                    .iter()
+                    .map(|r| (r.rho, f(r)))
+                    .filter(|(_, v)| v.is_finite() && (!log || *v > 0.0))
+                    .collect();
+                chart
+                    .draw_series(LineSeries::new(pts, colour.stroke_width(2)))?
+                    .label(run.label.clone())
+                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], colour));
+            }
+            chart
+                .configure_series_labels()
+                .position(SeriesLabelPosition::UpperLeft)
+                .background_style(WHITE.mix(0.8))
+                .border_style(BLACK)
+                .draw()?;
+        }};
+    }
+    if log {
+        draw!(builder.build_cartesian_2d(x0..x1, (lo..hi * 1.2).log_scale())?);
+    } else {
+        draw!(builder.build_cartesian_2d(x0..x1, 0.0..hi * 1.05)?);
+    }
+    root.present()?;
+    Ok(())
+}
