@@ -123,12 +123,14 @@ pub struct Totals {
 }
 
 /// Evaluates residual (minus the net force per sphere) and, if asked, the Jacobian values
-/// for the given layout.
+/// for the given layout. `shift[c]`, if not empty, raises the overlap of candidate `c` (the
+/// gammas of a per-particle law held fixed: the law is then pairwise on the raised overlaps).
 #[allow(clippy::too_many_arguments)]
 pub fn evaluate(
     scene: &Scene,
     law: &dyn ContactLaw,
     list: &ContactList,
+    shift: &[Real],
     tangent: Tangent,
     u: &[Real],
     r: &mut [Real],
@@ -151,7 +153,7 @@ pub fn evaluate(
                 let j = j as usize;
                 let d = xi - x(j);
                 let dist = d.norm();
-                let h = scene.radii[i] + scene.radii[j] - dist;
+                let h = scene.radii[i] + scene.radii[j] - dist + shift_of(shift, ci);
                 if h <= 0.0 || dist == 0.0 {
                     continue;
                 }
@@ -175,7 +177,7 @@ pub fn evaluate(
             }
             Other::Wall(w) => {
                 let wall = &scene.walls[w as usize];
-                let h = scene.radii[i] - wall.signed_distance(&xi);
+                let h = scene.radii[i] - wall.signed_distance(&xi) + shift_of(shift, ci);
                 if h <= 0.0 {
                     continue;
                 }
@@ -196,4 +198,10 @@ pub fn evaluate(
         }
     }
     tot
+}
+
+/// The overlap shift of candidate `c` (its gamma), or zero without shifts.
+#[inline]
+pub(crate) fn shift_of(shift: &[Real], c: usize) -> Real {
+    shift.get(c).copied().unwrap_or(0.0)
 }

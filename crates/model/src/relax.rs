@@ -16,6 +16,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::contacts::{ContactList, Other};
 use crate::nonlocal::GammaWeights;
+use crate::pairwise::shift_of;
 use crate::scene::Scene;
 
 /// Settings of the relaxation run before each Newton solve (pairwise laws).
@@ -331,10 +332,4 @@ fn forces(
             }
         }
     }
-}
-
-/// The overlap shift of candidate `c` (its gamma), or zero for a pairwise law.
-#[inline]
-fn shift_of(shift: &[Real], c: usize) -> Real {
-    shift.get(c).copied().unwrap_or(0.0)
 }

@@ -283,14 +283,15 @@ impl System {
         }
     }
 
-    fn positions(&self) -> Vec<Real> {
+    /// The unknowns: the centres, then the gammas of a per-particle law unless `frozen`.
+    fn positions(&self, frozen: bool) -> Vec<Real> {
         let mut u: Vec<Real> = self
             .scene
             .centers
             .iter()
             .flat_map(|x| [x.x, x.y, x.z])
             .collect();
-        if self.nonlocal.is_some() {
+        if self.nonlocal.is_some() && !frozen {
             u.extend_from_slice(&self.gammas);
         }
         u
@@ -301,7 +302,7 @@ impl System {
         for (i, x) in self.scene.centers.iter_mut().enumerate() {
             *x = Vec3::new(u[3 * i], u[3 * i + 1], u[3 * i + 2]);
         }
-        if self.nonlocal.is_some() {
+        if self.nonlocal.is_some() && u.len() > 3 * n {
             self.gammas.clear();
             self.gammas.extend_from_slice(&u[3 * n..]);
         }
@@ -316,17 +317,38 @@ impl System {
         self.refresh_contacts();
         let mut relax_iterations = self.relax(&mut all_rebuilds);
         let mut stagnations = 0;
+        let mut frozen_solves = 0;
         loop {
-            let mut u = self.positions();
+            // A per-particle law that relaxation left far from balance (at the jamming
+            // onset): Newton on the positions with the gammas held fixed first, a symmetric
+            // problem (Cholesky) as cheap and robust as Hertz's, then relaxation again to move
+            // the gammas. The coupled Newton (LU) takes over once the network is balanced.
+            let frozen = self.nonlocal.is_some() && frozen_solves < MAX_FROZEN_SOLVES && {
+                let (error, ratio) = self.coupled_measure();
+                error > 1.0 && ratio > self.config.relax.handover
+            };
+            let mut u = self.positions(frozen);
             let outcome = {
-                let mut p = EquilibriumProblem::new(self);
+                let mut p = EquilibriumProblem::new(self, frozen);
                 let linear = linear.for_problem(p.symmetric());
                 newton.solve(&mut p, linear, &mut u)
             };
+            if frozen {
+                self.counters.newton.accumulate(&outcome.times);
+                iterations += outcome.iterations;
+                self.set_positions(&u);
+                frozen_solves += 1;
+                tracing::debug!(status = ?outcome.status, iterations = outcome.iterations, "positions solved at fixed gammas");
+                if self.refresh_contacts() {
+                    all_rebuilds += 1;
+                }
+                relax_iterations += self.relax(&mut all_rebuilds);
+                continue;
+            }
             // Only a per-particle law clamps its cross kernel; pairwise solves skip the
             // extra evaluation.
             let clamped = self.nonlocal.as_ref().and_then(|_| {
-                let mut p = EquilibriumProblem::new(self);
+                let mut p = EquilibriumProblem::new(self, false);
                 let mut r = vec![0.0; u.len()];
                 p.evaluate(&u, &mut r, None);
                 p.last_clamped
@@ -373,6 +395,15 @@ impl System {
         }
     }
 
+    /// The convergence measure of the coupled equations, and their largest imbalance over
+    /// the mean contact force.
+    fn coupled_measure(&self) -> (Real, Real) {
+        let u = self.positions(false);
+        let mut r = vec![0.0; u.len()];
+        let (e, ratio) = EquilibriumProblem::new(self, false).measure(&u, &mut r, None);
+        (e.error, ratio)
+    }
+
     /// True when solves start with FIRE relaxation (not disabled).
     fn relaxes(&self) -> bool {
         self.config.relax.max_iterations > 0
@@ -406,7 +437,7 @@ impl System {
             let mut u = vec![0.0; n3 + gammas.len()];
             let mut r = vec![0.0; u.len()];
             let stop = {
-                let mut p = EquilibriumProblem::new(self);
+                let mut p = EquilibriumProblem::new(self, false);
                 let mut error = |c: &[Vec3], g: &mut [Real], w: &mut GammaWeights| {
                     for (k, x) in c.iter().enumerate() {
                         u[3 * k..3 * k + 3].copy_from_slice(x.as_slice());
@@ -458,19 +489,19 @@ impl System {
     /// The equilibrium problem at the current contacts, as the solver sees it (for external
     /// solvers and tangent checks). Unknowns: the centres, flattened (x0, y0, z0, x1, ...).
     pub fn problem(&self) -> impl Problem + '_ {
-        EquilibriumProblem::new(self)
+        EquilibriumProblem::new(self, false)
     }
 
     /// Current positions flattened as the problem's unknowns.
     pub fn unknowns(&self) -> Vec<Real> {
-        self.positions()
+        self.positions(false)
     }
 
     /// Net force on each particle at the current positions (zero at equilibrium).
     pub fn imbalance(&self) -> Vec<Vec3> {
-        let u = self.positions();
+        let u = self.positions(false);
         let mut r = vec![0.0; u.len()];
-        let mut p = EquilibriumProblem::new(self);
+        let mut p = EquilibriumProblem::new(self, false);
         p.evaluate(&u, &mut r, None);
         r[..3 * self.scene.len()]
             .chunks(3)
@@ -524,6 +555,10 @@ const MAX_REBUILDS: usize = 200;
 /// on the 1,000-sphere default scene: 5 turns 57 s with 3 step cuts into 41 s with none.
 const MAX_STAGNATION_RELAXATIONS: usize = 5;
 
+/// Newton solves of the positions at fixed gammas in one solve of a per-particle law (see
+/// [`System::solve`]).
+const MAX_FROZEN_SOLVES: usize = 5;
+
 /// Largest particle displacement per Newton step, as a fraction of the neighbour margin:
 /// a trust region that keeps a floppy particle from jumping past neighbours the list has
 /// not seen. Below the 45 % of the margin at which the list goes stale; measured on a
@@ -534,15 +569,18 @@ const STEP_LIMIT_OF_MARGIN: Real = 0.4;
 /// The equilibrium problem, as the solver sees it.
 struct EquilibriumProblem<'a> {
     sys: &'a System,
+    /// The gammas of a per-particle law are held at the system's values (not unknowns).
+    frozen: bool,
     force_floor: Real,
     last_clamped: Option<(usize, u32)>,
 }
 
 impl<'a> EquilibriumProblem<'a> {
-    fn new(sys: &'a System) -> Self {
+    fn new(sys: &'a System, frozen: bool) -> Self {
         let force_floor = sys.config.tolerance.absolute * sys.scene.force_scale();
         Self {
             sys,
+            frozen,
             force_floor,
             last_clamped: None,
         }
@@ -550,6 +588,11 @@ impl<'a> EquilibriumProblem<'a> {
 }
 
 impl EquilibriumProblem<'_> {
+    /// The coupled layout, unless the system has none or its gammas are held fixed.
+    fn coupled(&self) -> Option<&NonlocalLayout> {
+        self.sys.nonlocal.as_ref().filter(|_| !self.frozen)
+    }
+
     /// Residual and, if asked, Jacobian with `tangent`, by the system's layout; returns
     /// (energy, sum of contact forces, closed contacts, largest gamma-equation residual).
     fn assemble(
@@ -561,7 +604,7 @@ impl EquilibriumProblem<'_> {
         weights: Option<&mut GammaWeights>,
     ) -> (Option<Real>, Real, usize, Real) {
         let s = self.sys;
-        match &s.nonlocal {
+        match self.coupled() {
             Some(nl) => {
                 let coupling = s.law.nonlocal().expect("per-particle law");
                 let t = match (jac, weights) {
@@ -592,7 +635,16 @@ impl EquilibriumProblem<'_> {
             }
             None => {
                 let jac = jac.map(|j| (j, s.pairwise_layout()));
-                let t = pairwise::evaluate(&s.scene, s.law.as_ref(), &s.list, tangent, u, r, jac);
+                let t = pairwise::evaluate(
+                    &s.scene,
+                    s.law.as_ref(),
+                    &s.list,
+                    &s.gammas,
+                    tangent,
+                    u,
+                    r,
+                    jac,
+                );
                 (t.energy, t.force_sum, t.closed, 0.0)
             }
         }
@@ -601,19 +653,19 @@ impl EquilibriumProblem<'_> {
 
 impl Problem for EquilibriumProblem<'_> {
     fn len(&self) -> usize {
-        match &self.sys.nonlocal {
+        match self.coupled() {
             Some(nl) => nl.len(),
             None => 3 * self.sys.scene.len(),
         }
     }
 
     fn symmetric(&self) -> bool {
-        self.sys.nonlocal.is_none()
+        self.coupled().is_none()
     }
 
     fn pattern(&self) -> Arc<CscPattern> {
         let s = self.sys;
-        match &s.nonlocal {
+        match self.coupled() {
             Some(nl) => {
                 let coupling = s.law.nonlocal().expect("per-particle law");
                 nl.pattern(&s.scene, s.law.as_ref(), coupling, &s.list, s.kappa())
