@@ -166,8 +166,8 @@ pub fn plot(runs: &[Run], out: &Path, densities: &[f64]) -> Result<String> {
     Ok(t)
 }
 
-/// One chart of a column against rho; `log` for a logarithmic y axis (only positive values
-/// are drawn).
+/// One chart of a column against rho; `log` for a logarithmic y axis (six decades below the
+/// largest value are drawn).
 fn chart(
     runs: &[Run],
     path: &Path,
@@ -189,6 +189,9 @@ fn chart(
     if !lo.is_finite() {
         bail!("{title}: nothing to plot");
     }
+    // A logarithmic axis spans six decades below the largest value: the floppy steps before
+    // jamming carry pressures down to round-off.
+    let lo = if log { lo.max(hi * 1e-6) } else { lo };
     let root = SVGBackend::new(path, (760, 480)).into_drawing_area();
     root.fill(&WHITE)?;
     let mut builder = ChartBuilder::on(&root);
@@ -212,7 +215,7 @@ fn chart(
                     .rows
                     .iter()
                     .map(|r| (r.rho, f(r)))
-                    .filter(|(_, v)| v.is_finite() && (!log || *v > 0.0))
+                    .filter(|(_, v)| v.is_finite() && (!log || *v >= lo))
                     .collect();
                 chart
                     .draw_series(LineSeries::new(pts, colour.stroke_width(2)))?
@@ -234,4 +237,63 @@ fn chart(
     }
     root.present()?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn write_run(dir: &Path, rows: &[(f64, f64, f64)]) -> PathBuf {
+        let path = dir.join("steps.csv");
+        let mut s = String::from("step,rho,z_mech,punch_pressure_pa,die_wall_pressure_pa\n");
+        for (k, (rho, z, p)) in rows.iter().enumerate() {
+            s.push_str(&format!("{},{rho},{z},{p},{}\n", k + 1, 0.5 * p));
+        }
+        std::fs::write(&path, s).unwrap();
+        path
+    }
+
+    #[test]
+    fn plots_three_charts_and_interpolates_the_table() {
+        let dir = tempfile::tempdir().unwrap();
+        let csv = write_run(
+            dir.path(),
+            &[(0.6, 4.0, 1e3), (0.8, 8.0, 3e6), (1.0, 10.0, 5e6)],
+        );
+        let run = Run::read(&format!("a={}", dir.path().display())).unwrap();
+        assert_eq!(run.label, "a");
+        let out = dir.path().join("plots");
+        let table = plot(&[run], &out, &[0.7, 0.9, 1.1]).unwrap();
+        for f in ["z.svg", "punch.svg", "die_wall.svg"] {
+            let svg = std::fs::read_to_string(out.join(f)).unwrap();
+            assert!(svg.contains("<polyline"), "{f} has no curve");
+        }
+        // Z at 0.7 halfway between 4 and 8; punch at 0.9 between 3 and 5 MPa; 1.1 is outside.
+        assert!(table.contains("| 0.70 | 6.00 | 1.500 | 0.750 |"), "{table}");
+        assert!(table.contains("| 0.90 | 9.00 | 4.000 | 2.000 |"), "{table}");
+        assert!(table.contains("| 1.10 | – | – | – |"), "{table}");
+        assert!(
+            Run::read(&csv.display().to_string()).is_err(),
+            "a spec needs a label"
+        );
+    }
+
+    #[test]
+    fn a_bad_number_names_file_line_and_column() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("steps.csv");
+        std::fs::write(
+            &path,
+            "rho,z_mech,punch_pressure_pa,die_wall_pressure_pa\n0.6,4,x,1\n",
+        )
+        .unwrap();
+        let err = Run::read(&format!("a={}", path.display()))
+            .err()
+            .expect("an error")
+            .to_string();
+        assert!(
+            err.contains("line 2") && err.contains("punch_pressure_pa") && err.contains("`x`"),
+            "{err}"
+        );
+    }
 }

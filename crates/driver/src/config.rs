@@ -106,7 +106,7 @@ pub struct SolverSection {
     /// Jacobian. Default: 1000 for laws coupling per particle (their LU factorisation cannot
     /// tell an indefinite tangent), never for pairwise laws (Cholesky falls back by itself).
     pub convex_above: Option<Real>,
-    /// Relaxation sweeps before each Newton solve (pairwise laws).
+    /// FIRE relaxation before each Newton solve.
     pub relax: RelaxConfig,
 }
 

@@ -1,4 +1,4 @@
-//! Inertial relaxation (FIRE) of a pairwise-law system, run before Newton.
+//! Inertial relaxation (FIRE), run before Newton.
 //!
 //! Below and near jamming the bed is floppy: the Jacobian has zero and near-zero modes, the
 //! damped Newton step is dominated by them and must be cut to the trust region as a whole,
@@ -9,6 +9,11 @@
 //! and hands the others, with the large rearrangements done, to Newton. Each particle's
 //! mass is the summed normal stiffness of its contacts, so one time unit is about a period
 //! of its stiffest vibration whatever the load.
+//!
+//! A law that couples all contacts of a particle has no energy, but FIRE needs none: its
+//! forces act on the overlaps raised by the gammas, which follow the contact forces at every
+//! iteration through the weights of (2b) ([`crate::nonlocal::GammaWeights`]), retaken with
+//! an exact update at every convergence check.
 
 use grainpress_contact::ContactLaw;
 use grainpress_core::{Real, Vec3};
@@ -19,7 +24,7 @@ use crate::nonlocal::GammaWeights;
 use crate::pairwise::shift_of;
 use crate::scene::Scene;
 
-/// Settings of the relaxation run before each Newton solve (pairwise laws).
+/// Settings of the relaxation run before each Newton solve.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RelaxConfig {

@@ -66,7 +66,7 @@ pub struct SystemConfig {
     pub neighbour_margin: Real,
     /// Jacobian used by Newton for pairwise laws.
     pub tangent: Tangent,
-    /// FIRE relaxation before each Newton solve (pairwise laws).
+    /// FIRE relaxation before each Newton solve.
     pub relax: RelaxConfig,
 }
 
