@@ -168,3 +168,40 @@ fn nonlocal_at_zero_scale_reproduces_hertz_on_a_die_run() {
     }
     assert!(compared >= 2);
 }
+
+/// A law pushed past its solution (the nonlocal terms scaled up fourfold, nu = 0.45) stops
+/// the run with a divergence, keeps the last converged state and writes no non-finite value.
+#[test]
+fn a_run_away_nonlocal_law_stops_with_a_divergence_and_finite_outputs() {
+    let (_, bed) = jammed_bed();
+    let dir = tempfile::tempdir().expect("temp dir");
+    let text = format!(
+        r#"
+packing = {{ file = "{}", die_radius = {DIE_RADIUS} }}
+
+[material]
+young_modulus = 7.0e9
+poisson_ratio = 0.45
+
+[law.nonlocal]
+scale = 4.0
+
+[protocol.die]
+steps = 5
+rho_end = 0.85
+"#,
+        bed.path().join("final.csv").display()
+    );
+    let res = run_text(&text, dir.path());
+    let stop = res.summary.stopped.as_ref().expect("the run must stop");
+    assert_eq!(stop.status, grainpress_solver::Status::Diverged, "{stop:?}");
+    assert!(res.summary.steps_done < 5);
+    assert_eq!(stop.particles.len(), 5);
+    for f in ["steps.csv", "summary.json", "final.csv", "contacts.csv"] {
+        let text = std::fs::read_to_string(dir.path().join(f)).unwrap();
+        assert!(
+            !text.to_ascii_lowercase().contains("nan") && !text.contains("inf,"),
+            "{f} holds a non-finite value"
+        );
+    }
+}

@@ -175,7 +175,12 @@ const REPORTED_PARTICLES: usize = 5;
 fn most_unbalanced(system: &System, count: usize) -> Vec<u32> {
     let f = system.imbalance();
     let mut idx: Vec<u32> = (0..f.len() as u32).collect();
-    idx.sort_by(|a, b| f[*b as usize].norm().total_cmp(&f[*a as usize].norm()));
+    // A run-away state has non-finite forces: those come first.
+    let key = |i: u32| {
+        let n = f[i as usize].norm();
+        if n.is_nan() { Real::INFINITY } else { n }
+    };
+    idx.sort_by(|a, b| key(*b).total_cmp(&key(*a)));
     idx.truncate(count);
     idx
 }
@@ -313,6 +318,14 @@ where
             }
             cuts += 1;
             last_increment = None;
+            // A diverging solve (no equilibrium) is tried once more on half the increment, in
+            // case the step only overshot; a second divergence ends the run.
+            let diverged = last_fail
+                .as_ref()
+                .is_some_and(|f| f.outcome.status == Status::Diverged);
+            if diverged && cuts > 1 {
+                break;
+            }
             if cuts <= cfg.max_cuts {
                 let f = last_fail.as_ref().expect("failure report");
                 tracing::warn!(
@@ -360,11 +373,7 @@ where
                     error: f.outcome.final_error(),
                     particles: std::mem::take(&mut last_worst),
                 });
-                tracing::error!(
-                    step,
-                    "load step failed after {} cuts; stopping",
-                    cfg.max_cuts
-                );
+                tracing::error!(step, cuts = cuts - 1, "load step failed; stopping");
                 break;
             }
         }

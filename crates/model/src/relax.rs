@@ -111,6 +111,9 @@ pub(crate) enum Stop {
     Stalled,
     /// The particles moved far enough for the neighbour list to go stale: rebuild, resume.
     Stale,
+    /// The forces or positions are no longer finite (a run-away law): stop, and leave the
+    /// report to Newton, whose first evaluation sees the same.
+    NonFinite,
 }
 
 impl Fire {
@@ -171,6 +174,9 @@ impl Fire {
                 let (done, ratio) = check(self, centers, shift, weights);
                 if done {
                     return Stop::Converged;
+                }
+                if !self.errors[self.errors.len() - 1].is_finite() {
+                    return Stop::NonFinite;
                 }
                 let m = self.errors.len() - 1;
                 let progressed = m < self.window_start + window

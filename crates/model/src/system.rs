@@ -328,21 +328,56 @@ impl System {
                 error > 1.0 && ratio > self.config.relax.handover
             };
             let mut u = self.positions(frozen);
-            let outcome = {
+            let mut outcome = {
                 let mut p = EquilibriumProblem::new(self, frozen);
                 let linear = linear.for_problem(p.symmetric());
                 newton.solve(&mut p, linear, &mut u)
             };
+            if self.nonlocal.is_some() && outcome.status == Status::NonFinite {
+                // Relaxation let the gammas and forces grow without bound.
+                tracing::warn!(
+                    "no equilibrium: the nonlocal terms and the contact forces ran away to infinity (a limit point of the law)"
+                );
+                outcome.status = Status::Diverged;
+                return SolveReport {
+                    outcome,
+                    iterations,
+                    rebuilds: all_rebuilds,
+                    relax_iterations,
+                };
+            }
             if frozen {
                 self.counters.newton.accumulate(&outcome.times);
                 iterations += outcome.iterations;
                 self.set_positions(&u);
                 frozen_solves += 1;
                 tracing::debug!(status = ?outcome.status, iterations = outcome.iterations, "positions solved at fixed gammas");
+                let failed = !(outcome.converged() || outcome.status == Status::Outdated);
+                let before = self.coupled_measure().0;
                 if self.refresh_contacts() {
                     all_rebuilds += 1;
                 }
                 relax_iterations += self.relax(&mut all_rebuilds);
+                let after = self.coupled_measure().0;
+                // Newton at fixed gammas, a convex problem, found no equilibrium, and
+                // relaxation with the gammas free made the error grow: the gammas and the
+                // forces feed each other instead of settling (a limit point of the law).
+                if failed && after > before {
+                    tracing::warn!(
+                        before,
+                        after,
+                        "no equilibrium: the nonlocal terms and the contact forces run away (a limit point of the law)"
+                    );
+                    let mut outcome = outcome;
+                    outcome.status = Status::Diverged;
+                    outcome.errors.push(after);
+                    return SolveReport {
+                        outcome,
+                        iterations,
+                        rebuilds: all_rebuilds,
+                        relax_iterations,
+                    };
+                }
                 continue;
             }
             // Only a per-particle law clamps its cross kernel; pairwise solves skip the

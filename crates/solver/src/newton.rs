@@ -147,6 +147,10 @@ pub enum Status {
     /// The problem's set-up no longer fits the iterate ([`Problem::outdated`]): rebuild it
     /// and resume from the returned point.
     Outdated,
+    /// Set by a caller that iterates around Newton, never by Newton itself: the error grows
+    /// instead of settling, the sign of a system without an equilibrium (the limit point of
+    /// a law).
+    Diverged,
 }
 
 /// Seconds spent per phase of a solve.
