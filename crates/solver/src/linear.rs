@@ -240,12 +240,10 @@ impl LinearSolver for FaerLu {
     }
 }
 
-/// Factorises only the structurally needed part of the matrix: the entries that are
-/// nonzero in the values handed to `factor`, plus the diagonal.
-///
 /// The linear solvers of a run, one for each kind of system: a problem gets the one for its
 /// symmetry ([`LinearSolvers::for_problem`]). A pairwise law needs only the symmetric one;
-/// the staggered solve of a law that couples all contacts of a particle uses both.
+/// a law that couples all contacts of a particle uses both (Newton at fixed gammas, then the
+/// coupled Newton).
 pub struct LinearSolvers {
     /// For symmetric systems stored as their lower triangle.
     pub symmetric: Box<dyn LinearSolver>,
@@ -295,6 +293,9 @@ impl LinearSolvers {
     }
 }
 
+/// Factorises only the structurally needed part of the matrix: the entries that are
+/// nonzero in the values handed to `factor`, plus the diagonal.
+///
 /// A contact problem's pattern holds every candidate pair of the neighbour list, but only
 /// closed contacts contribute; below jamming most candidates are open and the matrix is
 /// nearly diagonal, while the full pattern's fill costs as much as a jammed bed. The symbolic
