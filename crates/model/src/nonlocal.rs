@@ -282,40 +282,27 @@ impl NonlocalLayout {
         jac: Option<&mut [Real]>,
         tangent: Tangent,
     ) -> NonlocalTotals {
-        match jac {
-            Some(j) => {
-                j.iter_mut().for_each(|v| *v = 0.0);
-                let plan = self.plan(scene, law, nl, list, kappa);
-                let mut sink = Sink::Scatter {
-                    slots: &plan.slots,
-                    jac: j,
-                    next: 0,
-                };
-                let t = self.assemble(scene, law, nl, list, kappa, u, r, &mut sink, tangent, None);
-                if let Sink::Scatter { next, .. } = sink {
-                    debug_assert_eq!(next, plan.slots.len());
-                }
-                t
-            }
-            None => self.assemble(
-                scene,
-                law,
-                nl,
-                list,
-                kappa,
-                u,
-                r,
-                &mut Sink::None,
-                tangent,
-                None,
-            ),
+        let Some(j) = jac else {
+            return self.residual(scene, law, nl, list, kappa, u, r, None);
+        };
+        j.iter_mut().for_each(|v| *v = 0.0);
+        let plan = self.plan(scene, law, nl, list, kappa);
+        let mut sink = Sink::Scatter {
+            slots: &plan.slots,
+            jac: j,
+            next: 0,
+        };
+        let t = self.assemble(scene, law, nl, list, kappa, u, r, &mut sink, tangent, None);
+        if let Sink::Scatter { next, .. } = sink {
+            debug_assert_eq!(next, plan.slots.len());
         }
+        t
     }
 
-    /// [`NonlocalLayout::evaluate`] of the residual alone, also taking the [`GammaWeights`]
-    /// of the state (over the contacts closed in it).
+    /// The residual alone (no derivative is computed), also taking the [`GammaWeights`] of
+    /// the state (over the contacts closed in it) if asked.
     #[allow(clippy::too_many_arguments)]
-    pub fn residual_and_weights(
+    pub fn residual(
         &self,
         scene: &Scene,
         law: &dyn ContactLaw,
@@ -324,8 +311,10 @@ impl NonlocalLayout {
         kappa: Real,
         u: &[Real],
         r: &mut [Real],
-        weights: &mut GammaWeights,
+        weights: Option<&mut GammaWeights>,
     ) -> NonlocalTotals {
+        // The tangent only shapes Jacobian entries, which a residual does not emit.
+        let tangent = Tangent::Exact;
         self.assemble(
             scene,
             law,
@@ -335,8 +324,8 @@ impl NonlocalLayout {
             u,
             r,
             &mut Sink::None,
-            Tangent::Exact,
-            Some(weights),
+            tangent,
+            weights,
         )
     }
 

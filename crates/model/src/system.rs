@@ -333,6 +333,9 @@ impl System {
                 let linear = linear.for_problem(p.symmetric());
                 newton.solve(&mut p, linear, &mut u)
             };
+            self.counters.newton.accumulate(&outcome.times);
+            iterations += outcome.iterations;
+            self.set_positions(&u);
             if self.nonlocal.is_some() && outcome.status == Status::NonFinite {
                 // Relaxation let the gammas and forces grow without bound.
                 tracing::warn!(
@@ -347,9 +350,6 @@ impl System {
                 };
             }
             if frozen {
-                self.counters.newton.accumulate(&outcome.times);
-                iterations += outcome.iterations;
-                self.set_positions(&u);
                 frozen_solves += 1;
                 tracing::debug!(status = ?outcome.status, iterations = outcome.iterations, "positions solved at fixed gammas");
                 let failed = !(outcome.converged() || outcome.status == Status::Outdated);
@@ -368,7 +368,6 @@ impl System {
                         after,
                         "no equilibrium: the nonlocal terms and the contact forces run away (a limit point of the law)"
                     );
-                    let mut outcome = outcome;
                     outcome.status = Status::Diverged;
                     outcome.errors.push(after);
                     return SolveReport {
@@ -395,9 +394,6 @@ impl System {
                     "contacts nearly at one spot on a particle: the cross kernel was clamped at its smallest angle"
                 );
             }
-            self.counters.newton.accumulate(&outcome.times);
-            iterations += outcome.iterations;
-            self.set_positions(&u);
             // Resume after a rebuild while the iterations spent stay within one solve's budget.
             let within = iterations < newton.config.max_iterations && rebuilds < MAX_REBUILDS;
             // Newton stagnating in a rearranging bed: back to relaxation, a few times.
@@ -447,10 +443,11 @@ impl System {
     /// FIRE relaxation from the current state, rebuilding the contacts as the particles
     /// move; returns the iterations made. For a per-particle law the gammas follow the
     /// positions: at every convergence check each is set to the right-hand side of (2b),
-    /// one fixed-point sweep, so the forces stay those of the coupled equations while the
-    /// bed rearranges. (Solving for the positions at fixed gammas and updating the gammas
-    /// in between, a staggered scheme, diverges at the jamming onset: near-floppy modes
-    /// amplify every gamma update into large moves.)
+    /// whose weights the same evaluation records, and every iteration in between moves them
+    /// with its forces through those weights, so the forces stay those of the coupled
+    /// equations while the bed rearranges. (Alternating full solves for the positions at
+    /// fixed gammas with gamma updates, a staggered scheme, diverges at the jamming onset:
+    /// near-floppy modes amplify every gamma update into large moves.)
     fn relax(&mut self, rebuilds: &mut usize) -> usize {
         let cfg = self.config.relax;
         if !self.relaxes() {
@@ -642,8 +639,8 @@ impl EquilibriumProblem<'_> {
         match self.coupled() {
             Some(nl) => {
                 let coupling = s.law.nonlocal().expect("per-particle law");
-                let t = match (jac, weights) {
-                    (None, Some(w)) => nl.residual_and_weights(
+                let t = match jac {
+                    Some(jac) => nl.evaluate(
                         &s.scene,
                         s.law.as_ref(),
                         coupling,
@@ -651,18 +648,18 @@ impl EquilibriumProblem<'_> {
                         s.kappa(),
                         u,
                         r,
-                        w,
-                    ),
-                    (jac, _) => nl.evaluate(
-                        &s.scene,
-                        s.law.as_ref(),
-                        coupling,
-                        &s.list,
-                        s.kappa(),
-                        u,
-                        r,
-                        jac,
+                        Some(jac),
                         tangent,
+                    ),
+                    None => nl.residual(
+                        &s.scene,
+                        s.law.as_ref(),
+                        coupling,
+                        &s.list,
+                        s.kappa(),
+                        u,
+                        r,
+                        weights,
                     ),
                 };
                 self.last_clamped = t.clamped_particle.map(|p| (t.clamped, p));

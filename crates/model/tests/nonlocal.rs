@@ -279,7 +279,7 @@ fn gamma_weights_reproduce_the_right_hand_side_of_2b() {
         let kappa = scene.force_scale() / scene.mean_radius();
         let mut r = vec![0.0; u.len()];
         let mut w = GammaWeights::default();
-        layout.residual_and_weights(scene, &law, &law, &list, kappa, &u, &mut r, &mut w);
+        layout.residual(scene, &law, &law, &list, kappa, &u, &mut r, Some(&mut w));
         // Contact forces at the raised overlaps.
         let forces: Vec<Real> = list
             .contacts
