@@ -74,14 +74,7 @@ fn parse_validate(args: &[String]) -> Result<ValidateArgs> {
                 }
             }
             "--die-steps" | "--die-tols" => {
-                let v = value()?;
-                let list: Vec<f64> = v
-                    .split(',')
-                    .map(|x| x.trim().parse::<f64>())
-                    .collect::<Result<_, _>>()
-                    .ok()
-                    .filter(|l: &Vec<f64>| !l.is_empty() && l.iter().all(|x| *x > 0.0))
-                    .with_context(|| format!("{flag} = {v} is invalid: expected a comma-separated list of positive numbers"))?;
+                let list = positive_list(flag, value()?)?;
                 if let Some(d) = a.die.as_mut() {
                     if flag == "--die-steps" {
                         d.steps = list.iter().map(|x| *x as usize).collect();
@@ -94,6 +87,19 @@ fn parse_validate(args: &[String]) -> Result<ValidateArgs> {
         }
     }
     Ok(a)
+}
+
+/// The value `v` of `flag` as a non-empty comma-separated list of positive numbers;
+/// otherwise an error naming the flag and the value.
+fn positive_list(flag: &str, v: &str) -> Result<Vec<f64>> {
+    v.split(',')
+        .map(|x| x.trim().parse::<f64>())
+        .collect::<Result<Vec<_>, _>>()
+        .ok()
+        .filter(|l| !l.is_empty() && l.iter().all(|x| *x > 0.0))
+        .with_context(|| {
+            format!("{flag} = {v} is invalid: expected a comma-separated list of positive numbers")
+        })
 }
 
 /// The value `v` of `flag` parsed, if `ok` accepts it; otherwise an error naming the flag,
@@ -227,14 +233,7 @@ fn main() -> Result<()> {
             while let Some(a) = it.next() {
                 if a == "--at" {
                     let v = it.next().context("--at needs a list of densities")?;
-                    at = v
-                        .split(',')
-                        .map(|x| {
-                            x.trim()
-                                .parse::<f64>()
-                                .with_context(|| format!("--at: `{x}` is not a number"))
-                        })
-                        .collect::<Result<_>>()?;
+                    at = positive_list("--at", v)?;
                 } else {
                     rest.push(a.as_str());
                 }
