@@ -9,6 +9,7 @@
 #![warn(missing_docs)]
 
 pub mod contacts;
+pub mod network;
 pub mod nonlocal;
 pub mod pairwise;
 pub mod relax;

@@ -7,6 +7,7 @@
 #![warn(missing_docs)]
 
 use grainpress_core::Real;
+use grainpress_model::network::rattlers;
 use grainpress_model::{ContactState, Other};
 use serde::Serialize;
 
@@ -37,44 +38,11 @@ pub fn coordination(
         .iter()
         .filter(|c| c.force > force_threshold)
         .collect();
-    let mut degree = vec![0usize; n_particles];
-    let mut n_pp = 0;
-    let mut n_wall = 0;
-    for c in &loaded {
-        degree[c.i as usize] += 1;
-        match c.other {
-            Other::Particle(j) => {
-                degree[j as usize] += 1;
-                n_pp += 1;
-            }
-            Other::Wall(_) => n_wall += 1,
-        }
-    }
-    // Adjacency of loaded particle-particle contacts for the iterative removal.
-    let mut adj: Vec<Vec<u32>> = vec![Vec::new(); n_particles];
-    for c in &loaded {
-        if let Other::Particle(j) = c.other {
-            adj[c.i as usize].push(j);
-            adj[j as usize].push(c.i);
-        }
-    }
-    let mut rattler = vec![false; n_particles];
-    let mut stack: Vec<usize> = (0..n_particles).filter(|&i| degree[i] < 4).collect();
-    while let Some(i) = stack.pop() {
-        if rattler[i] {
-            continue;
-        }
-        rattler[i] = true;
-        for &j in &adj[i] {
-            let j = j as usize;
-            if !rattler[j] {
-                degree[j] -= 1;
-                if degree[j] < 4 {
-                    stack.push(j);
-                }
-            }
-        }
-    }
+    let (n_pp, n_wall) = loaded.iter().fold((0, 0), |(pp, w), c| match c.other {
+        Other::Particle(_) => (pp + 1, w),
+        Other::Wall(_) => (pp, w + 1),
+    });
+    let rattler = rattlers(n_particles, loaded.iter().map(|c| (c.i, c.other)));
     let n_rattlers = rattler.iter().filter(|&&r| r).count();
     let kept_pp = loaded
         .iter()
