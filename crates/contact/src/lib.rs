@@ -44,24 +44,56 @@ pub enum Counterpart {
     },
 }
 
-/// The static description of a contact between particle `a` and a counterpart `b`.
+/// The static description of a contact between particle `a` and a counterpart `b`, with the
+/// effective properties every law needs computed once, when the pair is made (a force
+/// evaluation in the relaxation's inner loop would otherwise redo their divisions and
+/// square roots for every contact at every iteration).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ContactPair {
-    /// The particle on the first side.
-    pub a: Particle,
-    /// What it touches.
-    pub b: Counterpart,
+    a: Particle,
+    b: Counterpart,
+    modulus: Real,
+    radius: Real,
+    hertz: Real,
 }
 
 impl ContactPair {
+    /// The pair of particle `a` and counterpart `b`.
+    pub fn new(a: Particle, b: Counterpart) -> Self {
+        let ca = 1.0 / a.material.plane_strain_modulus();
+        let modulus = match b {
+            Counterpart::Particle(b) => 1.0 / (ca + 1.0 / b.material.plane_strain_modulus()),
+            Counterpart::Plane | Counterpart::CylinderInside { .. } => 1.0 / ca,
+        };
+        let ra = a.radius;
+        let radius = match b {
+            Counterpart::Particle(b) => ra * b.radius / (ra + b.radius),
+            Counterpart::Plane => ra,
+            Counterpart::CylinderInside { radius } => (ra * ra * radius / (radius - ra)).sqrt(),
+        };
+        Self {
+            a,
+            b,
+            modulus,
+            radius,
+            hertz: 4.0 / 3.0 * modulus * radius.sqrt(),
+        }
+    }
+
+    /// The particle on the first side.
+    pub fn a(&self) -> &Particle {
+        &self.a
+    }
+
+    /// What it touches.
+    pub fn b(&self) -> &Counterpart {
+        &self.b
+    }
+
     /// Effective modulus E* of the pair: 1/E* = (1-nu_a^2)/E_a + (1-nu_b^2)/E_b, with rigid
     /// walls contributing nothing.
     pub fn effective_modulus(&self) -> Real {
-        let ca = 1.0 / self.a.material.plane_strain_modulus();
-        match self.b {
-            Counterpart::Particle(b) => 1.0 / (ca + 1.0 / b.material.plane_strain_modulus()),
-            Counterpart::Plane | Counterpart::CylinderInside { .. } => 1.0 / ca,
-        }
+        self.modulus
     }
 
     /// Effective radius R* of the pair (physics.md 3): 1/R* = 1/R_a + 1/R_b for two spheres,
@@ -69,12 +101,12 @@ impl ContactPair {
     /// equivalent radius sqrt(R_a * R_a R_d / (R_d - R_a)) (geometric mean of the principal
     /// relative radii; within about 1 % of Hertz's elliptical solution at R_d = 40 R_a).
     pub fn effective_radius(&self) -> Real {
-        let ra = self.a.radius;
-        match self.b {
-            Counterpart::Particle(b) => ra * b.radius / (ra + b.radius),
-            Counterpart::Plane => ra,
-            Counterpart::CylinderInside { radius } => (ra * ra * radius / (radius - ra)).sqrt(),
-        }
+        self.radius
+    }
+
+    /// The Hertz coefficient nH = (4/3) E* sqrt(R*).
+    pub fn hertz_coefficient(&self) -> Real {
+        self.hertz
     }
 }
 
@@ -246,9 +278,9 @@ pub fn hertz_contact_radius(pair: &ContactPair, h: Real) -> (Real, Real) {
     (a, 0.5 * rs / a)
 }
 
-/// The Hertz coefficient nH = (4/3) E* sqrt(R*).
+/// The Hertz coefficient nH = (4/3) E* sqrt(R*) (see [`ContactPair::hertz_coefficient`]).
 pub fn hertz_coefficient(pair: &ContactPair) -> Real {
-    4.0 / 3.0 * pair.effective_modulus() * pair.effective_radius().sqrt()
+    pair.hertz_coefficient()
 }
 
 #[cfg(test)]
@@ -268,23 +300,14 @@ mod tests {
     #[test]
     fn effective_properties() {
         let a = particle(1.0, 0.35);
-        let pp = ContactPair {
-            a,
-            b: Counterpart::Particle(a),
-        };
+        let pp = ContactPair::new(a, Counterpart::Particle(a));
         assert!((pp.effective_radius() - 0.5).abs() < 1e-15);
         let es = 7e9 / (1.0 - 0.35f64.powi(2));
         assert!((pp.effective_modulus() - es / 2.0).abs() < 1e-3);
-        let pw = ContactPair {
-            a,
-            b: Counterpart::Plane,
-        };
+        let pw = ContactPair::new(a, Counterpart::Plane);
         assert_eq!(pw.effective_radius(), 1.0);
         assert!((pw.effective_modulus() - es).abs() < 1e-3);
-        let cyl = ContactPair {
-            a,
-            b: Counterpart::CylinderInside { radius: 40.0 },
-        };
+        let cyl = ContactPair::new(a, Counterpart::CylinderInside { radius: 40.0 });
         // Between the plane (R) and the doubly curved value; about 1.3 % above R at 40 R.
         let r = cyl.effective_radius();
         assert!(r > 1.0 && r < 1.02, "{r}");

@@ -90,7 +90,7 @@ mod tests {
             }),
             None => Counterpart::Plane,
         };
-        ContactPair { a, b }
+        ContactPair::new(a, b)
     }
 
     #[test]

@@ -53,10 +53,10 @@ impl ContactList {
         let walls = search.wall_pairs(&scene.centers, &scene.radii, &scene.walls, margin);
         let mut contacts = Vec::with_capacity(pairs.len() + walls.len());
         for [i, j] in pairs {
-            let pair = ContactPair {
-                a: particle(scene, i as usize),
-                b: Counterpart::Particle(particle(scene, j as usize)),
-            };
+            let pair = ContactPair::new(
+                particle(scene, i as usize),
+                Counterpart::Particle(particle(scene, j as usize)),
+            );
             contacts.push(Contact {
                 i,
                 other: Other::Particle(j),
@@ -72,10 +72,7 @@ impl ContactList {
             contacts.push(Contact {
                 i,
                 other: Other::Wall(w),
-                pair: ContactPair {
-                    a: particle(scene, i as usize),
-                    b,
-                },
+                pair: ContactPair::new(particle(scene, i as usize), b),
             });
         }
         Self {

@@ -57,7 +57,10 @@ mod tests {
         for i in 0..3 {
             loaded.push((i, Other::Particle(4)));
         }
-        assert_eq!(rattlers(5, loaded.clone()), [false, false, false, false, true]);
+        assert_eq!(
+            rattlers(5, loaded.clone()),
+            [false, false, false, false, true]
+        );
         // Without the walls particles 3 and 4 have 3 contacts, and removing them leaves 0, 1
         // and 2 with 2 each: all rattle.
         loaded.retain(|(_, o)| matches!(o, Other::Particle(_)));

@@ -25,13 +25,13 @@ fn scene(centers: Vec<Vec3>, walls: Vec<Wall>) -> Scene {
 }
 
 fn nh_wall() -> Real {
-    hertz_coefficient(&ContactPair {
-        a: Particle {
+    hertz_coefficient(&ContactPair::new(
+        Particle {
             radius: R,
             material: MAT,
         },
-        b: Counterpart::Plane,
-    })
+        Counterpart::Plane,
+    ))
 }
 
 fn nh_pair() -> Real {
@@ -39,10 +39,7 @@ fn nh_pair() -> Real {
         radius: R,
         material: MAT,
     };
-    hertz_coefficient(&ContactPair {
-        a: p,
-        b: Counterpart::Particle(p),
-    })
+    hertz_coefficient(&ContactPair::new(p, Counterpart::Particle(p)))
 }
 
 fn solve(sys: &mut System) -> grainpress_model::SolveReport {

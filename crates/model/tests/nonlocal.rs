@@ -37,10 +37,7 @@ fn plates_closed_form(law: &Nonlocal, nu: Real, d: Real) -> Real {
         radius: R,
         material: m,
     };
-    let nh = hertz_coefficient(&ContactPair {
-        a: p,
-        b: Counterpart::Plane,
-    });
+    let nh = hertz_coefficient(&ContactPair::new(p, Counterpart::Plane));
     let k_pi = law.cross(&p, -1.0).value;
     // Fixed point on h: h = d + P(h) (k + s(sqrt(R h)/R)) / (E R); a contraction for
     // these loads (the nonlocal correction is a few per cent of d).
