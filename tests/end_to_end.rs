@@ -17,7 +17,7 @@ const DIE_RADIUS: f64 = 9.791e-4;
 
 fn run_text(text: &str, out: &Path) -> RunResult {
     let cfg: RunConfig = parse(text, "test config").expect("valid config");
-    let res = run(&cfg, "test config", out, out, false).expect("run");
+    let res = run(&cfg, "test config", out, out, Default::default()).expect("run");
     for f in [
         "steps.csv",
         "summary.json",

@@ -38,7 +38,13 @@ pub fn machine() -> Value {
 /// Builds the release driver, runs `config` with it and writes the record; returns its path
 /// and a one-line summary. The run is a separate process of the release build, so the
 /// numbers are those a user gets (the xtask itself is built with debug assertions).
-pub fn bench(config: &Path, root: &Path, command: &str) -> Result<(PathBuf, String)> {
+/// With `time_limit` (seconds) the run stops in the step under way once it is spent.
+pub fn bench(
+    config: &Path,
+    root: &Path,
+    command: &str,
+    time_limit: Option<f64>,
+) -> Result<(PathBuf, String)> {
     // Validate the config first: a mistake is reported before a build or a run.
     let _cfg: RunConfig = read(config)?;
     let name = config
@@ -57,12 +63,16 @@ pub fn bench(config: &Path, root: &Path, command: &str) -> Result<(PathBuf, Stri
     }
     let exe = root.join("target/release/grainpress");
     let t = Instant::now();
-    let status = std::process::Command::new(&exe)
-        .arg("run")
+    let mut run = std::process::Command::new(&exe);
+    run.arg("run")
         .arg(config)
         .arg("--out")
         .arg(&out)
-        .arg("--quiet")
+        .arg("--quiet");
+    if let Some(s) = time_limit {
+        run.arg("--time-limit").arg(s.to_string());
+    }
+    let status = run
         .status()
         .with_context(|| format!("running {}", exe.display()))?;
     let wall_s = t.elapsed().as_secs_f64();
@@ -114,6 +124,7 @@ pub fn bench(config: &Path, root: &Path, command: &str) -> Result<(PathBuf, Stri
         "newton_iters_total": p["newton_iters_total"],
         "relax_iters_total": p["relax_iters_total"],
         "cutbacks": p["cutbacks"],
+        "time_limit_s": time_limit,
         "stopped": p["stopped"],
         "jamming_onset": summary["jamming_onset"],
         "phases_s": {

@@ -201,7 +201,7 @@ pub fn run(study: &Study, out: &Path, mut log: impl FnMut(&str)) -> Result<Study
         "die study (jamming)",
         out,
         &out.join("jam"),
-        false,
+        Default::default(),
     )?;
     if let Some(stop) = &jam.summary.stopped {
         anyhow::bail!(
@@ -264,7 +264,7 @@ pub fn run(study: &Study, out: &Path, mut log: impl FnMut(&str)) -> Result<Study
         let t = Instant::now();
         let res = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
             let cfg: RunConfig = parse(&text, "die study")?;
-            grainpress_driver::run::run(&cfg, "die study", out, &dir, false)
+            grainpress_driver::run::run(&cfg, "die study", out, &dir, Default::default())
         }));
         let wall_s = t.elapsed().as_secs_f64();
         let outcome = match res {

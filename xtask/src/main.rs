@@ -15,10 +15,11 @@ const USAGE: &str = "usage:
       plate datasets of DIR (default validation/data) against every registered law, the Hertz
       closed forms, and the die-compaction error-vs-time study; outputs in DIR (default
       target/validate)
-  cargo xtask bench [reference] <config.toml>
+  cargo xtask bench [reference] <config.toml> [--time-limit SECONDS]
       one whole die-compaction run of the config (release build), recorded with the machine and
       the command in target/bench/<config-name>.json (wall time, peak memory, steps, Newton
-      iterations per step, cut-backs, seconds per phase)
+      iterations per step, cut-backs, seconds per phase); with a time limit the run stops in
+      the step under way once it is spent and the record says how far it got
   cargo xtask plot <out-dir> <label>=<run-dir or steps.csv>... [--at 0.6,0.7,0.8,0.9,1.0]
       Z, punch and die-wall pressure against relative density for the runs, as z.svg,
       punch.svg and die_wall.svg in out-dir, and a Markdown table at the densities (printed and
@@ -217,12 +218,30 @@ fn main() -> Result<()> {
         Some("validate") => validate(&parse_validate(&args[1..])?),
         Some("test") if args.len() == 1 => test(),
         Some("bench") => {
-            let rest: Vec<&String> = args[1..].iter().filter(|a| *a != "reference").collect();
+            let mut rest = Vec::new();
+            let mut time_limit = None;
+            let mut it = args[1..].iter().filter(|a| *a != "reference");
+            while let Some(a) = it.next() {
+                if a == "--time-limit" {
+                    let v = it
+                        .next()
+                        .context("--time-limit needs a number of seconds")?;
+                    time_limit = Some(match v.parse::<f64>() {
+                        Ok(s) if s.is_finite() && s > 0.0 => s,
+                        _ => {
+                            bail!("--time-limit: expected a positive number of seconds, got {v:?}")
+                        }
+                    });
+                } else {
+                    rest.push(a);
+                }
+            }
             let [config] = rest.as_slice() else {
                 bail!("bench needs one config file\n{USAGE}");
             };
             let command = format!("cargo xtask {}", args.join(" "));
-            let (path, line) = xtask::bench::bench(Path::new(config), &workspace_root(), &command)?;
+            let (path, line) =
+                xtask::bench::bench(Path::new(config), &workspace_root(), &command, time_limit)?;
             println!("{line}\nwrote {}", path.display());
             Ok(())
         }

@@ -34,6 +34,10 @@ enum Command {
         /// No progress bar.
         #[arg(long)]
         quiet: bool,
+        /// Wall-time budget in seconds: past it the step under way stops, the outputs keep
+        /// the last converged step and the exit status is 3.
+        #[arg(long, value_name = "SECONDS", value_parser = time_limit)]
+        time_limit: Option<std::time::Duration>,
     },
     /// Generate a bed by ballistic deposition from the [packing] section of a config.
     Pack {
@@ -122,7 +126,12 @@ fn single_sphere(verbose: u8, args: &plates::PlatesArgs, enclosure: Enclosure) -
 
 fn real_main(cli: Cli) -> Result<ExitCode> {
     match cli.command {
-        Command::Run { config, out, quiet } => {
+        Command::Run {
+            config,
+            out,
+            quiet,
+            time_limit,
+        } => {
             let out = out.unwrap_or_else(|| default_out(config.as_deref()));
             let (cfg, origin, base): (RunConfig, String, PathBuf) = match &config {
                 Some(p) => (
@@ -140,8 +149,11 @@ fn real_main(cli: Cli) -> Result<ExitCode> {
             // A bad config writes nothing, not even the log.
             cfg.validate(&origin)?;
             init_logging(cli.verbose, Some(&out.join("log.jsonl")))?;
-            let progress = !quiet;
-            let res = run::run(&cfg, &origin, &base, &out, progress)?;
+            let options = run::RunOptions {
+                progress: !quiet,
+                time_limit,
+            };
+            let res = run::run(&cfg, &origin, &base, &out, options)?;
             print!("{}", run::report(&res, &out));
             Ok(match &res.summary.stopped {
                 None => ExitCode::SUCCESS,
@@ -164,5 +176,13 @@ fn real_main(cli: Cli) -> Result<ExitCode> {
         }
         Command::Plates(args) => single_sphere(cli.verbose, &args, Enclosure::TwoPlates),
         Command::Box(args) => single_sphere(cli.verbose, &args, Enclosure::Box),
+    }
+}
+
+/// Parses `--time-limit`: a positive, finite number of seconds.
+fn time_limit(s: &str) -> Result<std::time::Duration, String> {
+    match s.parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 => Ok(std::time::Duration::from_secs_f64(v)),
+        _ => Err(format!("expected a positive number of seconds, got {s:?}")),
     }
 }

@@ -15,7 +15,7 @@ pub struct OutputDir {
 }
 
 /// One row of `steps.csv`.
-#[derive(Debug, Clone, serde::Serialize)]
+#[derive(Debug, Clone, Default, serde::Serialize)]
 pub struct StepRow {
     /// Load step (0 is the deposited bed).
     pub step: usize,
@@ -82,9 +82,20 @@ impl OutputDir {
         self.dir.join(name)
     }
 
-    /// Writes rows as CSV with a header.
-    pub fn write_csv<T: serde::Serialize>(&self, name: &str, rows: &[T]) -> Result<()> {
+    /// Writes rows as CSV with a header, which a table without rows gets too (the columns
+    /// of `T::default()`).
+    pub fn write_csv<T: serde::Serialize + Default>(&self, name: &str, rows: &[T]) -> Result<()> {
         write_atomic(&self.path(name), |w| {
+            if rows.is_empty() {
+                let mut c = csv::Writer::from_writer(Vec::new());
+                c.serialize(T::default()).map_err(std::io::Error::other)?;
+                let text = c
+                    .into_inner()
+                    .map_err(|e| std::io::Error::other(e.to_string()))?;
+                let header = text.split(|&b| b == b'\n').next().unwrap_or_default();
+                w.write_all(header)?;
+                return w.write_all(b"\n");
+            }
             let mut c = csv::Writer::from_writer(w);
             for r in rows {
                 c.serialize(r).map_err(std::io::Error::other)?;

@@ -141,15 +141,26 @@ pub struct RunResult {
     pub summary: DieSummary,
 }
 
+/// How a run is carried out, beside its config.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct RunOptions {
+    /// Show a progress bar.
+    pub progress: bool,
+    /// Wall-time budget of the whole run: past it the step under way stops (status
+    /// `time_limit`) and the outputs hold the last converged step.
+    pub time_limit: Option<std::time::Duration>,
+}
+
 /// Runs a die compaction from a config, writing into `out`.
 pub fn run(
     cfg: &RunConfig,
     origin: &str,
     base: &Path,
     out: &Path,
-    progress: bool,
+    options: RunOptions,
 ) -> Result<RunResult> {
     let t_all = Instant::now();
+    let progress = options.progress;
     cfg.validate(origin)?;
     let Protocol::Die(protocol) = &cfg.protocol;
     let out = OutputDir::create(out)?;
@@ -187,7 +198,8 @@ pub fn run(
     // Cholesky for the symmetric systems, LU for the coupled ones of a per-particle law;
     // a solver that is never handed a system costs nothing.
     let mut linear = LinearSolvers::default();
-    let newton = cfg.solver.newton(coupling);
+    let mut newton = cfg.solver.newton(coupling);
+    newton.deadline = options.time_limit.map(|d| t_all + d);
     let force_floor = cfg.solver.tolerance.absolute * system.scene.force_scale();
     // Jamming onset: the first step the protocol also counts as loaded.
     let jam_threshold = die::LOADED_OVER_FLOOR * force_floor;

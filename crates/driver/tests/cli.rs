@@ -192,6 +192,38 @@ fn a_small_run_writes_every_output_file() {
 }
 
 #[test]
+fn a_time_limit_stops_the_run_with_its_converged_steps_kept() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("long.toml");
+    std::fs::write(&cfg, GOOD.replace("steps = 5", "steps = 100000")).unwrap();
+    let out = dir.path().join("out");
+    let o = grainpress(&[
+        "run",
+        cfg.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--quiet",
+        "--time-limit",
+        "0.5",
+    ]);
+    assert_eq!(o.status.code(), Some(3), "{}", stderr(&o));
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    let stopped = &summary["protocol"]["stopped"];
+    assert_eq!(stopped["status"], "time_limit", "{summary}");
+    let done = summary["protocol"]["steps_done"].as_u64().unwrap();
+    assert!(done < 100000, "{done}");
+    assert_eq!(stopped["step"].as_u64(), Some(done + 1));
+    let steps = std::fs::read_to_string(out.join("steps.csv")).unwrap();
+    assert!(steps.starts_with("step,rho,"), "header even without rows");
+    assert_eq!(steps.lines().count() as u64, 1 + done);
+    assert!(!steps.contains("NaN") && !steps.contains("false"));
+    let e = grainpress(&["run", cfg.to_str().unwrap(), "--time-limit=-1"]);
+    assert_eq!(e.status.code(), Some(2));
+    assert!(stderr(&e).contains("--time-limit"), "{}", stderr(&e));
+}
+
+#[test]
 fn plates_and_box_write_their_curves_for_any_law() {
     for (cmd, file) in [("plates", "plates.csv"), ("box", "box.csv")] {
         for law in ["hertz", "nonlocal"] {

@@ -317,6 +317,13 @@ where
                 break;
             }
             cuts += 1;
+            // The run's time budget is spent: stop with the last converged step kept.
+            if last_fail
+                .as_ref()
+                .is_some_and(|f| f.outcome.status == Status::TimeLimit)
+            {
+                break;
+            }
             last_increment = None;
             // A diverging solve (no equilibrium) is tried once more on half the increment, in
             // case the step only overshot; a second divergence ends the run.
@@ -360,6 +367,7 @@ where
             None => {
                 system.restore_state(&saved);
                 let f = last_fail.expect("failure report");
+                let f_status = f.outcome.status;
                 summary.stopped = Some(Stop {
                     step,
                     status: f.outcome.status,
@@ -373,7 +381,11 @@ where
                     error: f.outcome.final_error(),
                     particles: std::mem::take(&mut last_worst),
                 });
-                tracing::error!(step, cuts = cuts - 1, "load step failed; stopping");
+                if f_status == Status::TimeLimit {
+                    tracing::warn!(step, "time limit reached during the step; stopping");
+                } else {
+                    tracing::error!(step, cuts = cuts - 1, "load step failed; stopping");
+                }
                 break;
             }
         }

@@ -27,7 +27,7 @@ pub enum Enclosure {
 }
 
 /// One recorded increment.
-#[derive(Clone, Debug, Serialize, PartialEq)]
+#[derive(Clone, Debug, Default, Serialize, PartialEq)]
 pub struct PlateRecord {
     /// Displacement of each plate towards the centre, over R.
     pub d_over_r: Real,

@@ -114,6 +114,8 @@ pub(crate) enum Stop {
     /// The forces or positions are no longer finite (a run-away law): stop, and leave the
     /// report to Newton, whose first evaluation sees the same.
     NonFinite,
+    /// The run's time budget ran out.
+    TimeLimit,
 }
 
 impl Fire {
@@ -138,7 +140,8 @@ impl Fire {
     /// moves more than `trust` per iteration; the measure is taken every `check_every`
     /// iterations. `shift[c]`, if not empty, raises the overlap of candidate `c`: the gammas
     /// of a per-particle law, which `error` may update and which follow the forces through
-    /// `weights` at every iteration (`error` retakes them; empty for a pairwise law).
+    /// `weights` at every iteration (`error` retakes them; empty for a pairwise law). Past
+    /// `deadline`, the next check stops.
     #[allow(clippy::too_many_arguments)]
     pub(crate) fn run(
         &mut self,
@@ -153,6 +156,7 @@ impl Fire {
         weights: &mut GammaWeights,
         error: &mut dyn FnMut(&[Vec3], &mut [Real], &mut GammaWeights) -> (Real, Real),
         stale: &dyn Fn(&[Vec3]) -> bool,
+        deadline: Option<std::time::Instant>,
     ) -> Stop {
         // Records the measure; returns whether FIRE is done and the imbalance ratio.
         let mut check =
@@ -188,6 +192,9 @@ impl Fire {
                 }
                 if stale(centers) {
                     return Stop::Stale;
+                }
+                if deadline.is_some_and(|d| std::time::Instant::now() >= d) {
+                    return Stop::TimeLimit;
                 }
             }
         }

@@ -315,7 +315,22 @@ impl System {
         let (mut rebuilds, mut all_rebuilds) = (0, 0);
         let mut iterations = 0;
         self.refresh_contacts();
-        let mut relax_iterations = self.relax(&mut all_rebuilds);
+        let mut relax_iterations = self.relax(&mut all_rebuilds, newton.deadline);
+        // The run's time budget, checked after each relaxation (Newton checks it itself).
+        let time_up = |sys: &Self, iterations, rebuilds, relax_iterations| {
+            newton.past_deadline().then(|| SolveReport {
+                outcome: {
+                    let (error, norm) = sys.measure_now();
+                    Outcome::stopped(Status::TimeLimit, error, norm)
+                },
+                iterations,
+                rebuilds,
+                relax_iterations,
+            })
+        };
+        if let Some(report) = time_up(self, iterations, all_rebuilds, relax_iterations) {
+            return report;
+        }
         let mut stagnations = 0;
         let mut frozen_solves = 0;
         loop {
@@ -336,6 +351,14 @@ impl System {
             self.counters.newton.accumulate(&outcome.times);
             iterations += outcome.iterations;
             self.set_positions(&u);
+            if outcome.status == Status::TimeLimit {
+                return SolveReport {
+                    outcome,
+                    iterations,
+                    rebuilds: all_rebuilds,
+                    relax_iterations,
+                };
+            }
             if self.nonlocal.is_some() && outcome.status == Status::NonFinite {
                 // Relaxation let the gammas and forces grow without bound.
                 tracing::warn!(
@@ -357,7 +380,10 @@ impl System {
                 if self.refresh_contacts() {
                     all_rebuilds += 1;
                 }
-                relax_iterations += self.relax(&mut all_rebuilds);
+                relax_iterations += self.relax(&mut all_rebuilds, newton.deadline);
+                if let Some(report) = time_up(self, iterations, all_rebuilds, relax_iterations) {
+                    return report;
+                }
                 let after = self.coupled_measure().0;
                 // Newton at fixed gammas, a convex problem, found no equilibrium, and
                 // relaxation with the gammas free made the error grow: the gammas and the
@@ -403,8 +429,11 @@ impl System {
                 && self.relaxes()
             {
                 self.refresh_contacts();
-                relax_iterations += self.relax(&mut all_rebuilds);
+                relax_iterations += self.relax(&mut all_rebuilds, newton.deadline);
                 stagnations += 1;
+                if let Some(report) = time_up(self, iterations, all_rebuilds, relax_iterations) {
+                    return report;
+                }
                 continue;
             }
             let resumable = outcome.converged()
@@ -422,7 +451,10 @@ impl System {
             all_rebuilds += 1;
             // The bodies moved far: a rearrangement, which relaxation does far more cheaply
             // than damped Newton steps cut to the trust region.
-            relax_iterations += self.relax(&mut all_rebuilds);
+            relax_iterations += self.relax(&mut all_rebuilds, newton.deadline);
+            if let Some(report) = time_up(self, iterations, all_rebuilds, relax_iterations) {
+                return report;
+            }
         }
     }
 
@@ -433,6 +465,14 @@ impl System {
         let mut r = vec![0.0; u.len()];
         let (e, ratio) = EquilibriumProblem::new(self, false).measure(&u, &mut r, None);
         (e.error, ratio)
+    }
+
+    /// The convergence measure at the current state and the norm of the residual.
+    fn measure_now(&self) -> (Real, Real) {
+        let u = self.positions(false);
+        let mut r = vec![0.0; u.len()];
+        let (e, _) = EquilibriumProblem::new(self, false).measure(&u, &mut r, None);
+        (e.error, r.iter().map(|x| x * x).sum::<Real>().sqrt())
     }
 
     /// True when solves start with FIRE relaxation (not disabled).
@@ -448,7 +488,7 @@ impl System {
     /// equations while the bed rearranges. (Alternating full solves for the positions at
     /// fixed gammas with gamma updates, a staggered scheme, diverges at the jamming onset:
     /// near-floppy modes amplify every gamma update into large moves.)
-    fn relax(&mut self, rebuilds: &mut usize) -> usize {
+    fn relax(&mut self, rebuilds: &mut usize, deadline: Option<Instant>) -> usize {
         let cfg = self.config.relax;
         if !self.relaxes() {
             return 0;
@@ -497,6 +537,7 @@ impl System {
                     &mut weights,
                     &mut error,
                     &|c: &[Vec3]| list.is_stale_for(c),
+                    deadline,
                 )
             };
             self.scene.centers = centers;

@@ -151,6 +151,8 @@ pub enum Status {
     /// instead of settling, the sign of a system without an equilibrium (the limit point of
     /// a law).
     Diverged,
+    /// The caller's time budget ran out ([`Newton::deadline`]) before convergence.
+    TimeLimit,
 }
 
 /// Seconds spent per phase of a solve.
@@ -211,6 +213,23 @@ impl Outcome {
     pub fn final_error(&self) -> Real {
         self.errors.last().copied().unwrap_or(Real::INFINITY)
     }
+
+    /// The outcome of a solve that stopped before any Newton iteration, at convergence
+    /// measure `error` and residual norm `residual_norm`.
+    pub fn stopped(status: Status, error: Real, residual_norm: Real) -> Self {
+        Self {
+            status,
+            iterations: 0,
+            errors: vec![error],
+            residual_norms: vec![residual_norm],
+            backtracks: 0,
+            failed_factorizations: 0,
+            limited_steps: 0,
+            convexified: 0,
+            lambda: 0.0,
+            times: PhaseTimes::default(),
+        }
+    }
 }
 
 /// Newton's method, generic over its line search.
@@ -220,6 +239,9 @@ pub struct Newton<L: LineSearch = Backtracking> {
     pub config: NewtonConfig,
     /// The line search.
     pub line_search: L,
+    /// When to give up, whatever the state ([`Status::TimeLimit`]): a budget in wall time
+    /// for a whole run, which callers that iterate around Newton (relaxation) honour too.
+    pub deadline: Option<std::time::Instant>,
 }
 
 fn norm(v: &[Real]) -> Real {
@@ -236,7 +258,13 @@ impl<L: LineSearch> Newton<L> {
         Self {
             config,
             line_search,
+            deadline: None,
         }
+    }
+
+    /// True once [`Newton::deadline`] has passed.
+    pub fn past_deadline(&self) -> bool {
+        self.deadline.is_some_and(|d| Instant::now() >= d)
     }
 
     /// Solves `problem` starting from `u`, which holds the last accepted iterate on return.
@@ -290,6 +318,10 @@ impl<L: LineSearch> Newton<L> {
         'outer: for it in 1..=cfg.max_iterations {
             if ev.error <= 1.0 {
                 out.status = Status::Converged;
+                break;
+            }
+            if self.past_deadline() {
+                out.status = Status::TimeLimit;
                 break;
             }
             let mean_diag = {
@@ -615,5 +647,25 @@ mod tests {
         assert_eq!(out.status, Status::MaxIterations);
         assert_eq!(out.iterations, 2);
         assert_eq!(out.errors.len(), 3);
+    }
+
+    #[test]
+    fn stops_at_a_past_deadline_with_the_start_kept() {
+        let n = 5;
+        let mut p = Chain::new(vec![1.0; n], vec![100.0; n], 1.0);
+        let mut u = vec![0.0; n];
+        let mut newton = Newton::<Backtracking>::default();
+        newton.deadline = Some(Instant::now());
+        let out = newton.solve(&mut p, &mut FaerCholesky::default(), &mut u);
+        assert_eq!(out.status, Status::TimeLimit);
+        assert_eq!(out.iterations, 0);
+        assert_eq!(u, vec![0.0; n]);
+        // Without the deadline the same solve converges.
+        newton.deadline = None;
+        assert!(
+            newton
+                .solve(&mut p, &mut FaerCholesky::default(), &mut u)
+                .converged()
+        );
     }
 }
