@@ -11,6 +11,7 @@ pub use grainpress_driver::law_by_name;
 pub mod bench;
 pub mod dataset;
 pub mod die;
+pub mod forces;
 pub mod plates;
 pub mod plot;
 pub mod svg;

@@ -23,7 +23,9 @@ const USAGE: &str = "usage:
   cargo xtask plot <out-dir> <label>=<run-dir or steps.csv>... [--at 0.6,0.7,0.8,0.9,1.0]
       Z, punch and die-wall pressure against relative density for the runs, as z.svg,
       punch.svg and die_wall.svg in out-dir, and a Markdown table at the densities (printed and
-      written to out-dir/table.md)
+      written to out-dir/table.md); for each run given as a folder with distributions.csv, its
+      contact-force distributions at the jamming onset and the last step (forces_<label>.svg,
+      with the bead-pack fit of Mueth et al.) and their moments (forces.md)
   cargo xtask test
       cargo nextest run --workspace --all-targets --cargo-profile ci (or cargo test), the doctests,
       then validate";
@@ -275,6 +277,26 @@ fn main() -> Result<()> {
                 "{table}wrote z.svg, punch.svg, die_wall.svg and table.md in {}",
                 out.display()
             );
+            // Force distributions of the runs given as folders that hold them.
+            let mut forces = Vec::new();
+            for spec in specs {
+                let Some((label, dir)) = spec.split_once('=') else {
+                    continue;
+                };
+                let dir = Path::new(dir);
+                if dir.join("distributions.csv").is_file() {
+                    let f = xtask::forces::read(label, dir)?;
+                    let svg = xtask::forces::plot(&f, out)?;
+                    println!("wrote {}", svg.display());
+                    forces.push(f);
+                }
+            }
+            if !forces.is_empty() {
+                let t = xtask::forces::table(&forces);
+                let path = out.join("forces.md");
+                std::fs::write(&path, &t).with_context(|| format!("writing {}", path.display()))?;
+                println!("{t}wrote {}", path.display());
+            }
             Ok(())
         }
         Some("-h" | "--help") | None => {

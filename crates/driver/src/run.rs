@@ -257,7 +257,8 @@ pub fn run(
                 .iter()
                 .map(|f| f.norm())
                 .fold(0.0, Real::max);
-            if jam.is_none() && fp > jam_threshold {
+            let at_onset = jam.is_none() && fp > jam_threshold;
+            if at_onset {
                 jam = Some(JamOnset {
                     step: rec.step,
                     rho: rec.rho,
@@ -303,7 +304,8 @@ pub fn run(
                 final_error: rec.final_error,
                 rebuilds: rec.rebuilds,
             });
-            if rec.step.is_multiple_of(every) || rec.step == protocol.steps {
+            // The onset's distributions are kept whatever `distributions_every` says.
+            if rec.step.is_multiple_of(every) || rec.step == protocol.steps || at_onset {
                 dists.push((
                     rec.step,
                     contact_distributions(&WALL_NAMES, &sys.scene.radii, &states, force_floor, bin),
