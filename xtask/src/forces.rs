@@ -8,8 +8,10 @@ use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::Path;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Result, bail};
 use plotters::prelude::*;
+
+use crate::plot::Columns;
 
 /// Kinds drawn and tabulated: particle-particle, then each wall.
 const KINDS: [(&str, &str); 4] = [
@@ -78,43 +80,21 @@ pub struct RunForces {
 /// Reads `dir/distributions.csv` and the onset step from `dir/summary.json`.
 pub fn read(label: &str, dir: &Path) -> Result<RunForces> {
     let path = dir.join("distributions.csv");
-    let mut rdr =
-        csv::Reader::from_path(&path).with_context(|| format!("reading {}", path.display()))?;
-    let head = rdr.headers()?.clone();
-    let col = |name: &str| {
-        head.iter()
-            .position(|h| h == name)
-            .with_context(|| format!("{}: no column `{name}`", path.display()))
-    };
-    let cols = [
-        col("step")?,
-        col("name")?,
-        col("count")?,
-        col("std")?,
-        col("skewness")?,
-        col("bin_lo")?,
-        col("bin_hi")?,
-        col("density")?,
-    ];
+    let (mut rdr, cols) = Columns::open(
+        &path,
+        &[
+            "step", "name", "count", "std", "skewness", "bin_lo", "bin_hi", "density",
+        ],
+    )?;
     let mut by_step: BTreeMap<usize, BTreeMap<String, Histogram>> = BTreeMap::new();
     for (line, rec) in rdr.records().enumerate() {
         let rec = rec?;
-        let num = |k: usize| -> Result<f64> {
-            rec[cols[k]].parse().with_context(|| {
-                format!(
-                    "{} line {}: `{}` = `{}` is not a number",
-                    path.display(),
-                    line + 2,
-                    &head[cols[k]],
-                    &rec[cols[k]]
-                )
-            })
-        };
+        let num = |k: usize| cols.number(&rec, line, k);
         let step = num(0)? as usize;
         let h = by_step
             .entry(step)
             .or_default()
-            .entry(rec[cols[1]].to_string())
+            .entry(cols.text(&rec, 1).to_string())
             .or_default();
         h.count = num(2)? as usize;
         h.std = num(3)?;

@@ -42,38 +42,18 @@ impl Run {
         if path.is_dir() {
             path.push("steps.csv");
         }
-        let mut rdr =
-            csv::Reader::from_path(&path).with_context(|| format!("reading {}", path.display()))?;
-        let head = rdr.headers()?.clone();
-        let col = |name: &str| {
-            head.iter()
-                .position(|h| h == name)
-                .with_context(|| format!("{}: no column `{name}`", path.display()))
-        };
-        let (rho, z, punch, die) = (
-            col("rho")?,
-            col("z_mech")?,
-            col("punch_pressure_pa")?,
-            col("die_wall_pressure_pa")?,
-        );
+        let (mut rdr, cols) = Columns::open(
+            &path,
+            &["rho", "z_mech", "punch_pressure_pa", "die_wall_pressure_pa"],
+        )?;
         let mut rows = Vec::new();
         for (line, rec) in rdr.records().enumerate() {
             let rec = rec?;
-            let get = |k: usize, name: &str| -> Result<f64> {
-                rec[k].parse().with_context(|| {
-                    format!(
-                        "{} line {}: `{name}` = `{}` is not a number",
-                        path.display(),
-                        line + 2,
-                        &rec[k]
-                    )
-                })
-            };
             rows.push(Row {
-                rho: get(rho, "rho")?,
-                z: get(z, "z_mech")?,
-                punch: get(punch, "punch_pressure_pa")?,
-                die: get(die, "die_wall_pressure_pa")?,
+                rho: cols.number(&rec, line, 0)?,
+                z: cols.number(&rec, line, 1)?,
+                punch: cols.number(&rec, line, 2)?,
+                die: cols.number(&rec, line, 3)?,
             });
         }
         if rows.is_empty() {
@@ -93,6 +73,52 @@ impl Run {
                 let t = (rho - a.rho) / (b.rho - a.rho);
                 f(&a) + t * (f(&b) - f(&a))
             })
+        })
+    }
+}
+
+/// A CSV file's header and the positions of the columns a reader needs.
+pub(crate) struct Columns {
+    path: PathBuf,
+    head: csv::StringRecord,
+    at: Vec<usize>,
+}
+
+impl Columns {
+    /// Opens `path` and finds `names` in its header (an error names the missing one).
+    pub(crate) fn open(path: &Path, names: &[&str]) -> Result<(csv::Reader<std::fs::File>, Self)> {
+        let mut rdr =
+            csv::Reader::from_path(path).with_context(|| format!("reading {}", path.display()))?;
+        let head = rdr.headers()?.clone();
+        let at = names
+            .iter()
+            .map(|name| {
+                head.iter()
+                    .position(|h| h == *name)
+                    .with_context(|| format!("{}: no column `{name}`", path.display()))
+            })
+            .collect::<Result<_>>()?;
+        let path = path.to_path_buf();
+        Ok((rdr, Self { path, head, at }))
+    }
+
+    /// The text of column `k` (of the names given to [`Columns::open`]) in `rec`.
+    pub(crate) fn text<'r>(&self, rec: &'r csv::StringRecord, k: usize) -> &'r str {
+        &rec[self.at[k]]
+    }
+
+    /// Column `k` of record `rec` (data line `line`, from 0) as a number; an error names the
+    /// file, the line, the column and the text.
+    pub(crate) fn number(&self, rec: &csv::StringRecord, line: usize, k: usize) -> Result<f64> {
+        let c = self.at[k];
+        rec[c].parse().with_context(|| {
+            format!(
+                "{} line {}: `{}` = `{}` is not a number",
+                self.path.display(),
+                line + 2,
+                &self.head[c],
+                &rec[c]
+            )
         })
     }
 }

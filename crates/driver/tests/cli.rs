@@ -33,17 +33,25 @@ fn laws_list_names_every_registered_law_with_its_summary() {
 
 /// Writes `text` as a config in a temp dir and runs `grainpress run` on it.
 fn run_config(text: &str) -> (Output, tempfile::TempDir) {
+    run_config_with(text, &[])
+}
+
+/// [`run_config`] with `extra` arguments; the config is `<dir>/bad.toml`, outputs go to
+/// `<dir>/out`.
+fn run_config_with(text: &str, extra: &[&str]) -> (Output, tempfile::TempDir) {
     let dir = tempfile::tempdir().unwrap();
     let cfg = dir.path().join("bad.toml");
     std::fs::write(&cfg, text).unwrap();
     let out = dir.path().join("out");
-    let o = grainpress(&[
+    let mut args = vec![
         "run",
         cfg.to_str().unwrap(),
         "--out",
         out.to_str().unwrap(),
         "--quiet",
-    ]);
+    ];
+    args.extend_from_slice(extra);
+    let o = grainpress(&args);
     (o, dir)
 }
 
@@ -193,19 +201,10 @@ fn a_small_run_writes_every_output_file() {
 
 #[test]
 fn a_time_limit_stops_the_run_with_its_converged_steps_kept() {
-    let dir = tempfile::tempdir().unwrap();
-    let cfg = dir.path().join("long.toml");
-    std::fs::write(&cfg, GOOD.replace("steps = 5", "steps = 100000")).unwrap();
+    let long = GOOD.replace("steps = 5", "steps = 100000");
+    let (o, dir) = run_config_with(&long, &["--time-limit", "0.5"]);
     let out = dir.path().join("out");
-    let o = grainpress(&[
-        "run",
-        cfg.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-        "--quiet",
-        "--time-limit",
-        "0.5",
-    ]);
+    let cfg = dir.path().join("bad.toml");
     assert_eq!(o.status.code(), Some(3), "{}", stderr(&o));
     let summary: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
