@@ -214,7 +214,19 @@ fn test() -> Result<()> {
     validate(&parse_validate(&[])?)
 }
 
-fn main() -> Result<()> {
+/// Errors are printed with their causes and no backtrace (whatever RUST_BACKTRACE says), and
+/// exit with status 1.
+fn main() -> std::process::ExitCode {
+    match run() {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+fn run() -> Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
     match args.first().map(String::as_str) {
         Some("validate") => validate(&parse_validate(&args[1..])?),
