@@ -654,8 +654,10 @@ mod tests {
         let n = 5;
         let mut p = Chain::new(vec![1.0; n], vec![100.0; n], 1.0);
         let mut u = vec![0.0; n];
-        let mut newton = Newton::<Backtracking>::default();
-        newton.deadline = Some(Instant::now());
+        let mut newton = Newton::<Backtracking> {
+            deadline: Some(Instant::now()),
+            ..Default::default()
+        };
         let out = newton.solve(&mut p, &mut FaerCholesky::default(), &mut u);
         assert_eq!(out.status, Status::TimeLimit);
         assert_eq!(out.iterations, 0);
