@@ -21,7 +21,7 @@
 
 use std::sync::Arc;
 
-use grainpress_contact::{ContactLaw, Influence, NonlocalCoupling, NonlocalForm, Particle};
+use grainpress_contact::{ContactLaw, NonlocalCoupling, NonlocalForm, Particle};
 use grainpress_core::{Mat3, Real, Vec3};
 use grainpress_solver::CscPattern;
 
@@ -439,15 +439,6 @@ impl NonlocalLayout {
             w.clear();
             w.own.resize(list.len(), 0.0);
         }
-        // The cross kernel of each pair of contacts on a particle, evaluated once per
-        // unordered pair and only if used: rows c and k both need k(e_c . e_k).
-        let mut pair_start = Vec::with_capacity(self.sides.len() + 1);
-        pair_start.push(0);
-        for s in &self.sides {
-            let m = s.len();
-            pair_start.push(pair_start[pair_start.len() - 1] + m * m.saturating_sub(1) / 2);
-        }
-        let mut kernel: Vec<Option<Influence>> = vec![None; pair_start[self.sides.len()]];
         for (ci, c) in list.contacts.iter().enumerate() {
             let gc = &geo[ci];
             let row = off + ci;
@@ -471,11 +462,6 @@ impl NonlocalLayout {
                 // d alpha / d h_c
                 let dalpha = gc.da / pp.radius;
                 let mut d_gamma_c = 0.0; // d(bracket)/d gamma_c, also d/dh_geom,c
-                let m = self.sides[p].len();
-                let at_c = self.sides[p]
-                    .iter()
-                    .position(|s| s.contact == ci)
-                    .expect("a contact is a side of its particles");
                 // Self part (self-term form).
                 if sigma == 0.0 {
                     value -= f * gc.p * s.value;
@@ -484,7 +470,7 @@ impl NonlocalLayout {
                     }
                     d_gamma_c += gc.k * s.value + gc.p * s.derivative * dalpha;
                 }
-                for (at_k, side) in self.sides[p].iter().enumerate() {
+                for side in &self.sides[p] {
                     let k = side.contact;
                     if k == ci {
                         continue;
@@ -499,9 +485,7 @@ impl NonlocalLayout {
                     let mu = e_c.dot(&e_k);
                     let closed = gk.p > 0.0 || gk.k > 0.0;
                     let (w, wd) = if closed {
-                        let (lo, hi) = (at_c.min(at_k), at_c.max(at_k));
-                        let slot = pair_start[p] + lo * m - lo * (lo + 1) / 2 + (hi - lo - 1);
-                        let w = *kernel[slot].get_or_insert_with(|| nl.cross(&pp, mu));
+                        let w = nl.cross(&pp, mu);
                         if w.clamped {
                             tot.clamped += 1;
                             tot.clamped_particle.get_or_insert(p as u32);
