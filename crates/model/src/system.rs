@@ -320,7 +320,7 @@ impl System {
         let time_up = |sys: &Self, iterations, rebuilds, relax_iterations| {
             newton.past_deadline().then(|| SolveReport {
                 outcome: {
-                    let (error, norm) = sys.measure_now();
+                    let (error, _, norm) = sys.measure_now();
                     Outcome::stopped(Status::TimeLimit, error, norm)
                 },
                 iterations,
@@ -461,18 +461,17 @@ impl System {
     /// The convergence measure of the coupled equations, and their largest imbalance over
     /// the mean contact force.
     fn coupled_measure(&self) -> (Real, Real) {
+        let (error, ratio, _) = self.measure_now();
+        (error, ratio)
+    }
+
+    /// The convergence measure at the current state, the largest imbalance over the mean
+    /// contact force, and the norm of the residual.
+    fn measure_now(&self) -> (Real, Real, Real) {
         let u = self.positions(false);
         let mut r = vec![0.0; u.len()];
         let (e, ratio) = EquilibriumProblem::new(self, false).measure(&u, &mut r, None);
-        (e.error, ratio)
-    }
-
-    /// The convergence measure at the current state and the norm of the residual.
-    fn measure_now(&self) -> (Real, Real) {
-        let u = self.positions(false);
-        let mut r = vec![0.0; u.len()];
-        let (e, _) = EquilibriumProblem::new(self, false).measure(&u, &mut r, None);
-        (e.error, r.iter().map(|x| x * x).sum::<Real>().sqrt())
+        (e.error, ratio, r.iter().map(|x| x * x).sum::<Real>().sqrt())
     }
 
     /// True when solves start with FIRE relaxation (not disabled).
