@@ -240,12 +240,12 @@ fn run() -> Result<()> {
                     let v = it
                         .next()
                         .context("--time-limit needs a number of seconds")?;
-                    time_limit = Some(match v.parse::<f64>() {
-                        Ok(s) if s.is_finite() && s > 0.0 => s,
-                        _ => {
-                            bail!("--time-limit: expected a positive number of seconds, got {v:?}")
-                        }
-                    });
+                    time_limit = Some(parsed(
+                        "--time-limit",
+                        v,
+                        |s: &f64| s.is_finite() && *s > 0.0,
+                        "a positive number of seconds",
+                    )?);
                 } else {
                     rest.push(a);
                 }

@@ -321,7 +321,7 @@ impl System {
             newton.past_deadline().then(|| SolveReport {
                 outcome: {
                     let (error, _, norm) = sys.measure_now();
-                    Outcome::stopped(Status::TimeLimit, error, norm)
+                    Outcome::before_iterating(Status::TimeLimit, error, norm)
                 },
                 iterations,
                 rebuilds,

@@ -214,9 +214,9 @@ impl Outcome {
         self.errors.last().copied().unwrap_or(Real::INFINITY)
     }
 
-    /// The outcome of a solve that stopped before any Newton iteration, at convergence
-    /// measure `error` and residual norm `residual_norm`.
-    pub fn stopped(status: Status, error: Real, residual_norm: Real) -> Self {
+    /// The outcome of a solve before (or stopped before) any Newton iteration, at
+    /// convergence measure `error` and residual norm `residual_norm`.
+    pub fn before_iterating(status: Status, error: Real, residual_norm: Real) -> Self {
         Self {
             status,
             iterations: 0,
@@ -292,16 +292,8 @@ impl<L: LineSearch> Newton<L> {
         let mut ev = problem.evaluate(u, &mut r, Some(&mut jac));
         times.evaluate_s += t0.elapsed().as_secs_f64();
         let mut out = Outcome {
-            status: Status::MaxIterations,
-            iterations: 0,
-            errors: vec![ev.error],
-            residual_norms: vec![norm(&r)],
-            backtracks: 0,
-            failed_factorizations: 0,
-            limited_steps: 0,
-            convexified: 0,
             lambda: cfg.damping.initial,
-            times: PhaseTimes::default(),
+            ..Outcome::before_iterating(Status::MaxIterations, ev.error, norm(&r))
         };
         if !ev.error.is_finite() || r.iter().any(|x| !x.is_finite()) {
             out.status = Status::NonFinite;
