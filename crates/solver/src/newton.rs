@@ -276,11 +276,33 @@ impl<L: LineSearch> Newton<L> {
     ) -> Outcome {
         let cfg = &self.config;
         let n = problem.len();
+        let mut times = PhaseTimes::default();
+        // A state already in balance (relaxation leaves most load steps so) needs neither
+        // the Jacobian nor its pattern nor a symbolic analysis: on 40,000 spheres under the
+        // nonlocal law, recording the pattern alone took a tenth of every step.
+        {
+            let mut r = vec![0.0; n];
+            let t0 = Instant::now();
+            let ev = problem.evaluate(u, &mut r, None);
+            times.evaluate_s += t0.elapsed().as_secs_f64();
+            let finite = ev.error.is_finite() && r.iter().all(|x| x.is_finite());
+            if ev.error <= 1.0 || !finite {
+                let status = if finite {
+                    Status::Converged
+                } else {
+                    Status::NonFinite
+                };
+                return Outcome {
+                    lambda: cfg.damping.initial,
+                    times,
+                    ..Outcome::before_iterating(status, ev.error, norm(&r))
+                };
+            }
+        }
         let pattern = problem.pattern();
         let sym = problem.symmetric();
         let diag = pattern.diagonal_slots();
         let nnz = pattern.nnz();
-        let mut times = PhaseTimes::default();
         let (mut r, mut jac) = (vec![0.0; n], vec![0.0; nnz]);
         let (mut r_t, mut jac_t) = (vec![0.0; n], vec![0.0; nnz]);
         let mut a = vec![0.0; nnz];
@@ -639,6 +661,55 @@ mod tests {
         assert_eq!(out.status, Status::MaxIterations);
         assert_eq!(out.iterations, 2);
         assert_eq!(out.errors.len(), 3);
+    }
+
+    /// Counts what a solve asks of the problem it wraps.
+    struct Counting {
+        inner: Chain,
+        patterns: std::cell::Cell<usize>,
+        jacobians: usize,
+    }
+
+    impl Problem for Counting {
+        fn len(&self) -> usize {
+            self.inner.len()
+        }
+        fn symmetric(&self) -> bool {
+            true
+        }
+        fn pattern(&self) -> Arc<CscPattern> {
+            self.patterns.set(self.patterns.get() + 1);
+            self.inner.pattern()
+        }
+        fn evaluate(&mut self, u: &[Real], r: &mut [Real], jac: Option<&mut [Real]>) -> Evaluation {
+            self.jacobians += usize::from(jac.is_some());
+            self.inner.evaluate(u, r, jac)
+        }
+    }
+
+    #[test]
+    fn a_balanced_start_costs_one_residual_and_no_jacobian() {
+        let n = 10;
+        let mut p = Counting {
+            inner: Chain::new(vec![1.0; n], (0..n).map(|i| i as Real).collect(), 2.0),
+            patterns: Default::default(),
+            jacobians: 0,
+        };
+        let mut u = vec![0.0; n];
+        let newton = Newton::<Backtracking>::default();
+        let first = newton.solve(&mut p, &mut FaerCholesky::default(), &mut u);
+        assert!(first.converged() && first.iterations > 0, "{first:?}");
+        assert_eq!(p.patterns.get(), 1);
+        let jacobians = p.jacobians;
+        assert!(jacobians > 0);
+        // From the balanced state: converged at once, no pattern, no Jacobian, no analysis.
+        let again = newton.solve(&mut p, &mut FaerCholesky::default(), &mut u);
+        assert_eq!(again.status, Status::Converged);
+        assert_eq!(again.iterations, 0);
+        assert_eq!(again.errors.len(), 1);
+        assert!(again.errors[0] <= 1.0);
+        assert_eq!(p.patterns.get(), 1);
+        assert_eq!(p.jacobians, jacobians);
     }
 
     #[test]
