@@ -170,6 +170,15 @@ pub trait NonlocalCoupling: Send + Sync + Debug {
     fn form(&self) -> NonlocalForm;
     /// Multiplier on all nonlocal terms (1 = the law; 0 = Hertz exactly).
     fn scale(&self) -> Real;
+    /// An upper bound of |W(cos theta)| + |S(a/R)| over every angle and contact radius, for
+    /// this particle's material: a contact's nonlocal term is then at most
+    /// `scale * bound / (E R)` times the summed force on each of its particles, which tells
+    /// the solver which open candidates no nonlocal term can close. Default: no bound (every
+    /// candidate is evaluated).
+    fn influence_bound(&self, particle: &Particle) -> Real {
+        let _ = particle;
+        Real::INFINITY
+    }
 }
 
 /// A runtime contact law.

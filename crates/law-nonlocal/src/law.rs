@@ -22,7 +22,7 @@ use grainpress_core::{InvalidParameter, Material, Real};
 use serde::{Deserialize, Serialize};
 
 use crate::kernel::CrossKernel;
-use crate::self_term::SelfTerm;
+use crate::self_term::{A_OVER_R_MAX, A_OVER_R_MIN, SelfTerm};
 
 fn default_scale() -> Real {
     1.0
@@ -85,6 +85,48 @@ struct Tables {
     nu: Real,
     kernel: CrossKernel,
     self_term: SelfTerm,
+    /// [`NonlocalCoupling::influence_bound`].
+    bound: Real,
+}
+
+impl Tables {
+    fn new(nu: Real) -> Self {
+        let kernel = CrossKernel::new(nu);
+        let self_term = SelfTerm::new(nu);
+        let bound = influence_bound(&kernel, &self_term);
+        Self {
+            nu,
+            kernel,
+            self_term,
+            bound,
+        }
+    }
+}
+
+/// max |k| + max |s| over the tabulated ranges (both clamp outside them), from 4,001 samples
+/// of each, uniform in cos theta and in ln(a/R), with a 10 % margin: both functions are
+/// smooth on their ranges and k's only steep part, towards its clamp, is monotone, so the
+/// samples miss the maximum by far less than the margin.
+fn influence_bound(kernel: &CrossKernel, self_term: &SelfTerm) -> Real {
+    const SAMPLES: usize = 4000;
+    let lo = -1.0;
+    let hi = kernel.cos_theta_max();
+    let k_max = (0..=SAMPLES)
+        .map(|i| {
+            kernel
+                .eval(lo + (hi - lo) * i as Real / SAMPLES as Real)
+                .k
+                .abs()
+        })
+        .fold(0.0, Real::max);
+    let (a_lo, a_hi) = (A_OVER_R_MIN.ln(), A_OVER_R_MAX.ln());
+    let s_max = (0..=SAMPLES)
+        .map(|i| {
+            let v = a_lo + (a_hi - a_lo) * i as Real / SAMPLES as Real;
+            self_term.eval(v.exp()).s.abs()
+        })
+        .fold(0.0, Real::max);
+    1.1 * (k_max + s_max)
 }
 
 /// The runtime nonlocal law.
@@ -125,11 +167,7 @@ impl Nonlocal {
         {
             return found.clone();
         }
-        let built = Arc::new(Tables {
-            nu,
-            kernel: CrossKernel::new(nu),
-            self_term: SelfTerm::new(nu),
-        });
+        let built = Arc::new(Tables::new(nu));
         match self.tables.write() {
             Ok(mut t) => {
                 if let Some(found) = t.iter().find(|t| t.nu == nu) {
@@ -205,7 +243,48 @@ impl NonlocalCoupling for Nonlocal {
         self.form
     }
 
+    fn influence_bound(&self, particle: &Particle) -> Real {
+        self.with_tables(particle.material.poisson_ratio, |t| t.bound)
+    }
+
     fn scale(&self) -> Real {
         self.scale
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The bound holds everywhere (dense samples other than its own, beyond both clamps)
+    /// and is not loose by more than its margin.
+    #[test]
+    fn influence_bound_covers_kernel_and_self_term() {
+        for nu in [0.0, 0.35, 0.45, 0.5] {
+            let law = Nonlocal::new(NonlocalForm::Paper, 1.0);
+            let p = Particle {
+                radius: 1e-4,
+                material: Material {
+                    young_modulus: 7e9,
+                    poisson_ratio: nu,
+                },
+            };
+            let bound = law.influence_bound(&p);
+            let k_max = (0..=99_991)
+                .map(|i| law.cross(&p, -1.0 + 2.0 * i as Real / 99_991.0).value.abs())
+                .fold(0.0, Real::max);
+            let s_max = (0..=9_973)
+                .map(|i| {
+                    let a = 1e-3 * (1e3 as Real).powf(i as Real / 9_973.0);
+                    law.self_term(&p, a).value.abs()
+                })
+                .fold(0.0, Real::max);
+            assert!(bound.is_finite(), "nu {nu}");
+            assert!(
+                bound >= k_max + s_max,
+                "nu {nu}: {bound} < {k_max} + {s_max}"
+            );
+            assert!(bound <= 1.11 * (k_max + s_max), "nu {nu}: {bound}");
+        }
     }
 }

@@ -439,6 +439,12 @@ impl NonlocalLayout {
             w.clear();
             w.own.resize(list.len(), 0.0);
         }
+        // In relaxation's checks (weights asked, no Jacobian), the open candidates no
+        // nonlocal term can close are skipped: how far each particle's loads can raise an
+        // overlap, |gamma| <= sum over its particles of scale bound/(E R) times their load.
+        let reach = (!jacobian && weights.is_some())
+            .then(|| reach(scene, nl, list, &geo))
+            .flatten();
         for (ci, c) in list.contacts.iter().enumerate() {
             let gc = &geo[ci];
             let row = off + ci;
@@ -451,6 +457,15 @@ impl NonlocalLayout {
             sides[0] = Some(c.i as usize);
             if let Other::Particle(j) = c.other {
                 sides[1] = Some(j as usize);
+            }
+            if let Some(reach) = &reach
+                && gc.p <= 0.0
+                && gc.h_geom + sides.iter().flatten().map(|&p| reach[p]).sum::<Real>() < 0.0
+            {
+                // Open whatever its gamma: the row reads as if the right-hand side were
+                // zero (relaxation sets this gamma to zero, with empty weights).
+                r[row] = kappa * value;
+                continue;
             }
             for p in sides.into_iter().flatten() {
                 let pp = particle(scene, p);
@@ -549,6 +564,36 @@ impl NonlocalLayout {
         }
         tot
     }
+}
+
+/// For each particle, the largest overlap change its contact forces can make through the
+/// nonlocal terms: scale bound / (E R) times the sum of its contact forces; None when the
+/// law gives no finite bound.
+fn reach(
+    scene: &Scene,
+    nl: &dyn NonlocalCoupling,
+    list: &ContactList,
+    geo: &[Geo],
+) -> Option<Vec<Real>> {
+    let mut load = vec![0.0; scene.len()];
+    for (c, g) in list.contacts.iter().zip(geo) {
+        if g.p > 0.0 {
+            load[c.i as usize] += g.p;
+            if let Other::Particle(j) = c.other {
+                load[j as usize] += g.p;
+            }
+        }
+    }
+    let scale = nl.scale();
+    for (p, l) in load.iter_mut().enumerate() {
+        let pp = particle(scene, p);
+        let bound = nl.influence_bound(&pp);
+        if !bound.is_finite() {
+            return None;
+        }
+        *l *= scale * bound / (pp.material.young_modulus * pp.radius);
+    }
+    Some(load)
 }
 
 /// Unit direction from the centre of particle `p` to contact `k`, and the other particle of

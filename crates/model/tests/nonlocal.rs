@@ -257,17 +257,16 @@ fn wide_margin_system(scene: Scene, law: Box<dyn ContactLaw>) -> System {
     )
 }
 
-/// The gamma weights relaxation updates the gammas with reproduce the right-hand side of
-/// (2b) at the state they are taken at, in both forms.
-#[test]
-fn gamma_weights_reproduce_the_right_hand_side_of_2b() {
+/// Checks the gamma weights of relaxation's check against the exact right-hand side of
+/// (2b) at the scene's state (gammas set to a pattern of small shifts), in both forms;
+/// returns the candidates the check skipped (too far open for any gamma to close them).
+fn weights_against_the_exact_right_hand_side(scene: &Scene) -> usize {
     use grainpress_geom::NeighbourSearch;
     use grainpress_model::ContactList;
     use grainpress_model::nonlocal::{GammaWeights, NonlocalLayout};
+    let mut skipped = 0;
     for form in [NonlocalForm::SelfTerm, NonlocalForm::Paper] {
         let law = Nonlocal::new(form, 1.0);
-        let sys = cluster(Box::new(Nonlocal::new(form, 1.0)), 3.5 * R);
-        let scene = &sys.scene;
         let list = ContactList::build(scene, &mut NeighbourSearch::new(), 0.5 * R);
         let layout = NonlocalLayout::new(scene.len(), &list);
         let n3 = 3 * scene.len();
@@ -277,35 +276,84 @@ fn gamma_weights_reproduce_the_right_hand_side_of_2b() {
         let mut r = vec![0.0; u.len()];
         let mut w = GammaWeights::default();
         layout.residual(scene, &law, &law, &list, kappa, &u, &mut r, Some(&mut w));
+        let h_geom = |ct: &grainpress_model::Contact| {
+            let i = ct.i as usize;
+            match ct.other {
+                Other::Particle(j) => {
+                    scene.radii[i] + scene.radii[j as usize]
+                        - (scene.centers[i] - scene.centers[j as usize]).norm()
+                }
+                Other::Wall(k) => {
+                    scene.radii[i] - scene.walls[k as usize].signed_distance(&scene.centers[i])
+                }
+            }
+        };
         // Contact forces at the raised overlaps.
         let forces: Vec<Real> = list
             .contacts
             .iter()
             .enumerate()
-            .map(|(c, ct)| {
-                let i = ct.i as usize;
-                let h_geom = match ct.other {
-                    Other::Particle(j) => {
-                        scene.radii[i] + scene.radii[j as usize]
-                            - (scene.centers[i] - scene.centers[j as usize]).norm()
-                    }
-                    Other::Wall(k) => {
-                        scene.radii[i] - scene.walls[k as usize].signed_distance(&scene.centers[i])
-                    }
-                };
-                law.normal_force(&ct.pair, h_geom + u[n3 + c]).force
-            })
+            .map(|(c, ct)| law.normal_force(&ct.pair, h_geom(ct) + u[n3 + c]).force)
             .collect();
         let closed = forces.iter().filter(|p| **p > 0.0).count();
-        assert!(closed >= 6, "{closed} closed contacts");
+        assert!(closed >= 4, "{closed} closed contacts");
+        // The exact right-hand side, from the residual without weights (nothing skipped).
+        let mut exact = vec![0.0; u.len()];
+        layout.residual(scene, &law, &law, &list, kappa, &u, &mut exact, None);
+        assert_eq!(
+            r[..n3],
+            exact[..n3],
+            "{form:?}: the force rows do not depend on weights"
+        );
         let mut gammas = vec![0.0; list.len()];
         w.apply(&forces, &mut gammas);
         for (c, g) in gammas.iter().enumerate() {
-            let rhs = u[n3 + c] - r[n3 + c] / kappa;
+            let rhs = u[n3 + c] - exact[n3 + c] / kappa;
+            if r[n3 + c] != exact[n3 + c] {
+                // Skipped: read with a zero right-hand side and weighted to zero; the exact
+                // right-hand side leaves the candidate open too.
+                skipped += 1;
+                assert_eq!(r[n3 + c], kappa * u[n3 + c], "{form:?} contact {c}");
+                assert_eq!(*g, 0.0, "{form:?} contact {c}");
+                assert_eq!(forces[c], 0.0, "{form:?} contact {c}");
+                let h = h_geom(&list.contacts[c]);
+                assert!(h + rhs < 0.0 && h < 0.0, "{form:?} contact {c}");
+                continue;
+            }
             assert!(
                 (g - rhs).abs() <= 1e-12 * rhs.abs().max(1e-6 * R),
                 "{form:?} contact {c}: {g} vs {rhs}"
             );
         }
     }
+    skipped
+}
+
+/// The gamma weights relaxation updates the gammas with reproduce the right-hand side of
+/// (2b) at the state they are taken at, in both forms.
+#[test]
+fn gamma_weights_reproduce_the_right_hand_side_of_2b() {
+    let sys = cluster(Box::new(Nonlocal::new(NonlocalForm::Paper, 1.0)), 3.5 * R);
+    weights_against_the_exact_right_hand_side(&sys.scene);
+}
+
+/// Two lightly loaded pairs on a floor, 0.3 R apart: relaxation's check skips the
+/// candidates between the pairs, which no gamma of such loads can close, and only those.
+#[test]
+fn relaxation_checks_skip_candidates_no_gamma_can_close() {
+    let z = R - 1e-4 * R;
+    let scene = Scene {
+        centers: vec![
+            Vec3::new(0.0, 0.0, z),
+            Vec3::new(2.0 * R - 1e-4 * R, 0.0, z),
+            Vec3::new(0.0, 2.3 * R, z),
+            Vec3::new(2.0 * R - 1e-4 * R, 2.3 * R, z),
+        ],
+        radii: vec![R; 4],
+        materials: vec![mat(0.35), mat(0.45), mat(0.35), mat(0.4)],
+        walls: vec![Wall::plane("bottom", Vec3::zeros(), Vec3::z())],
+    };
+    // Per form, the two candidates across the gap (0.3 R; the diagonals are 1.05 R apart,
+    // beyond the margin).
+    assert_eq!(weights_against_the_exact_right_hand_side(&scene), 4);
 }
