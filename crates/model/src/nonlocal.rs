@@ -445,6 +445,10 @@ impl NonlocalLayout {
         let reach = (!jacobian && weights.is_some())
             .then(|| reach(scene, nl, list, &geo))
             .flatten();
+        // A residual reads only the closed contacts of each particle: gathered once, in one
+        // array, rather than looked up through the candidates (and their large records) for
+        // every contact of the particle.
+        let closed = (!jacobian).then(|| self.closed_sides(list, &geo));
         for (ci, c) in list.contacts.iter().enumerate() {
             let gc = &geo[ci];
             let row = off + ci;
@@ -484,6 +488,27 @@ impl NonlocalLayout {
                         w.own[ci] += f * s.value;
                     }
                     d_gamma_c += gc.k * s.value + gc.p * s.derivative * dalpha;
+                }
+                if let Some(closed) = &closed {
+                    for &(k, e_k, p_k) in closed.of(p) {
+                        let k = k as usize;
+                        if k == ci {
+                            continue;
+                        }
+                        let mu = e_c.dot(&e_k);
+                        let w = nl.cross(&pp, mu);
+                        if w.clamped {
+                            tot.clamped += 1;
+                            tot.clamped_particle.get_or_insert(p as u32);
+                        }
+                        let coef = w.value - sigma * s.value * mu;
+                        value -= f * p_k * coef;
+                        if let Some(wt) = weights.as_deref_mut() {
+                            wt.cols.push(k as u32);
+                            wt.values.push(f * coef);
+                        }
+                    }
+                    continue;
                 }
                 for side in &self.sides[p] {
                     let k = side.contact;
@@ -563,6 +588,37 @@ impl NonlocalLayout {
             w.row_ptr.push(w.cols.len());
         }
         tot
+    }
+}
+
+/// The closed contacts of each particle at one state: (contact, unit direction from the
+/// particle's centre to the contact, force), particle by particle.
+struct ClosedSides {
+    start: Vec<usize>,
+    items: Vec<(u32, Vec3, Real)>,
+}
+
+impl ClosedSides {
+    fn of(&self, p: usize) -> &[(u32, Vec3, Real)] {
+        &self.items[self.start[p]..self.start[p + 1]]
+    }
+}
+
+impl NonlocalLayout {
+    fn closed_sides(&self, list: &ContactList, geo: &[Geo]) -> ClosedSides {
+        let mut start = Vec::with_capacity(self.sides.len() + 1);
+        let mut items = Vec::new();
+        for (p, sides) in self.sides.iter().enumerate() {
+            start.push(items.len());
+            for side in sides {
+                let k = side.contact;
+                if geo[k].p > 0.0 {
+                    items.push((k as u32, direction(list, geo, k, p).0, geo[k].p));
+                }
+            }
+        }
+        start.push(items.len());
+        ClosedSides { start, items }
     }
 }
 
