@@ -169,6 +169,41 @@ fn nonlocal_at_zero_scale_reproduces_hertz_on_a_die_run() {
     assert!(compared >= 2);
 }
 
+/// Newton with conjugate gradients (block-Jacobi, inexact steps) reaches the equilibrium
+/// Newton with Cholesky reaches, to the force tolerance.
+#[test]
+fn conjugate_gradients_reach_the_equilibrium_of_cholesky() {
+    let (_, bed) = jammed_bed();
+    let direct = continue_from(bed.path(), "[law.hertz]", 0.35, 5, 0.75);
+    let cg = continue_from(
+        bed.path(),
+        "[law.hertz]\n[solver]\nlinear = \"cg\"",
+        0.35,
+        5,
+        0.75,
+    );
+    assert!(cg.linear_solver.contains("CG"), "{}", cg.linear_solver);
+    assert!(
+        cg.linear.iterations > 0 && cg.linear.unconverged == 0,
+        "{:?}",
+        cg.linear
+    );
+    assert_eq!(direct.rows.len(), cg.rows.len());
+    let mut compared = 0;
+    for (x, y) in direct.rows.iter().zip(&cg.rows) {
+        assert!(y.converged, "step {}", y.step);
+        assert_eq!(x.n_contacts_pp, y.n_contacts_pp, "step {}", x.step);
+        assert_eq!(x.z_nonrattler, y.z_nonrattler, "step {}", x.step);
+        if x.punch_force_n > LOADED_N {
+            assert!(y.max_imbalance_rel <= 1e-8, "step {}", y.step);
+            let d = (x.punch_force_n - y.punch_force_n).abs() / x.punch_force_n;
+            assert!(d < 1e-7, "step {}: relative difference {d}", x.step);
+            compared += 1;
+        }
+    }
+    assert!(compared >= 4);
+}
+
 /// A law pushed past its solution (the nonlocal terms scaled up fourfold, nu = 0.45) stops
 /// the run with a divergence, keeps the last converged state and writes no non-finite value.
 #[test]

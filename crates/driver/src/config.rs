@@ -19,7 +19,9 @@ use grainpress_core::{Material, Real};
 use grainpress_loading::die::DieCompaction;
 use grainpress_model::{RelaxConfig, SystemConfig, Tangent, Tolerance};
 use grainpress_packing::DepositionConfig;
-use grainpress_solver::{Backtracking, Damping, Newton, NewtonConfig};
+use grainpress_solver::{
+    Backtracking, BlockJacobiCg, CgConfig, Damping, LinearSolvers, Newton, NewtonConfig, Pruned,
+};
 use serde::{Deserialize, Serialize};
 
 /// The embedded default scene of `grainpress run` without a config.
@@ -82,6 +84,10 @@ pub enum LinearKind {
     /// uses for them too). Symmetric systems are stored as one triangle and always go to
     /// Cholesky, so a pairwise law rejects this.
     Lu,
+    /// Conjugate gradients with a block-Jacobi preconditioner for the symmetric systems
+    /// (settings in `[solver.cg]`), no factorisation and no fill; LU for the unsymmetric
+    /// ones.
+    Cg,
 }
 
 /// `[solver]`.
@@ -100,6 +106,8 @@ pub struct SolverSection {
     pub line_search: Backtracking,
     /// Linear solver.
     pub linear: LinearKind,
+    /// Settings of `linear = "cg"`.
+    pub cg: CgConfig,
     /// Jacobian Newton factorises: "auto" (exact, convex fallback), "material" or "exact".
     pub tangent: Tangent,
     /// Error (in tolerances) above which Newton iterates on the convex approximation of the
@@ -121,6 +129,7 @@ impl Default for SolverSection {
             damping: n.damping,
             line_search: Backtracking::default(),
             linear: LinearKind::Auto,
+            cg: CgConfig::default(),
             tangent: s.tangent,
             convex_above: None,
             relax: s.relax,
@@ -136,6 +145,17 @@ impl SolverSection {
             neighbour_margin: self.neighbour_margin,
             tangent: self.tangent,
             relax: self.relax,
+        }
+    }
+
+    /// The linear solvers `linear` names.
+    pub fn linear_solvers(&self) -> LinearSolvers {
+        match self.linear {
+            LinearKind::Auto | LinearKind::Lu => LinearSolvers::default(),
+            LinearKind::Cg => LinearSolvers {
+                symmetric: Box::new(Pruned::new(BlockJacobiCg::new(self.cg))),
+                ..Default::default()
+            },
         }
     }
 
@@ -163,6 +183,10 @@ impl SolverSection {
         positive("solver.neighbour_margin", self.neighbour_margin)?;
         if self.max_iterations == 0 {
             bail!("solver.max_iterations = 0 is invalid: expected at least 1");
+        }
+        positive("solver.cg.tolerance", self.cg.tolerance)?;
+        if self.cg.max_iterations == 0 {
+            bail!("solver.cg.max_iterations = 0 is invalid: expected at least 1");
         }
         let r = self.relax;
         positive("solver.relax.min_reduction", r.min_reduction)?;

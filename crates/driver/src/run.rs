@@ -11,7 +11,7 @@ use grainpress_core::{Real, Vec3};
 use grainpress_loading::LoadingError;
 use grainpress_loading::die::{self, DieSummary, StepRecord, WALL_NAMES};
 use grainpress_model::{Scene, System};
-use grainpress_solver::{LinearCounters, LinearSolvers};
+use grainpress_solver::LinearCounters;
 use grainpress_stats::{Distribution, contact_distributions, coordination, wall_loads};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
@@ -139,6 +139,10 @@ pub struct RunResult {
     pub rows: Vec<StepRow>,
     /// The protocol summary.
     pub summary: DieSummary,
+    /// Names of the linear solvers that did the work.
+    pub linear_solver: String,
+    /// Their work counters.
+    pub linear: LinearCounters,
 }
 
 /// How a run is carried out, beside its config.
@@ -195,9 +199,9 @@ pub fn run(
         );
     }
     let mut system = System::new(scene, law, cfg.solver.system());
-    // Cholesky for the symmetric systems, LU for the coupled ones of a per-particle law;
-    // a solver that is never handed a system costs nothing.
-    let mut linear = LinearSolvers::default();
+    // Cholesky (or CG) for the symmetric systems, LU for the coupled ones of a per-particle
+    // law; a solver that is never handed a system costs nothing.
+    let mut linear = cfg.solver.linear_solvers();
     let mut newton = cfg.solver.newton(coupling);
     newton.deadline = options.time_limit.map(|d| t_all + d);
     let force_floor = cfg.solver.tolerance.absolute * system.scene.force_scale();
@@ -386,7 +390,12 @@ pub fn run(
         peak_rss_bytes: peak_rss_bytes(),
     };
     out.write_json("summary.json", &s)?;
-    Ok(RunResult { rows, summary })
+    Ok(RunResult {
+        rows,
+        summary,
+        linear_solver: linear.names(),
+        linear: linear.counters(),
+    })
 }
 
 /// The text printed after a run: where it got, how accurate, how long.

@@ -122,6 +122,12 @@ fn bad_values_name_the_file_the_field_and_the_value() {
             "solver.relax.restart_ratio",
             "0",
         ),
+        (
+            "[law.hertz]",
+            "[law.hertz]\n[solver.cg]\ntolerance = -1e-6",
+            "solver.cg.tolerance",
+            "-0.000001",
+        ),
     ];
     for (from, to, field, value) in cases {
         let (o, dir) = run_config(&GOOD.replace(from, to));

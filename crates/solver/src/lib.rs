@@ -2,17 +2,19 @@
 //!
 //! The solver sees residuals and sparse Jacobians, never particles. A [`Problem`] supplies
 //! r(u) and J(u) on a fixed [`CscPattern`]; a [`LinearSolver`] factorises (faer's sparse
-//! Cholesky or LU here; an iterative or multigrid solver fits the same trait); [`Newton`]
+//! Cholesky or LU, or block-Jacobi conjugate gradients; a multigrid solver fits the same trait); [`Newton`]
 //! iterates with Levenberg-Marquardt damping and a [`LineSearch`], and returns an
 //! [`Outcome`] whatever happens.
 
 #![warn(missing_docs)]
 
+pub mod cg;
 pub mod line_search;
 pub mod linear;
 pub mod newton;
 pub mod sparse;
 
+pub use cg::{BlockJacobiCg, CgConfig};
 pub use line_search::{Backtracking, LineSearch, Trial};
 pub use linear::{
     FaerCholesky, FaerLu, LinearCounters, LinearError, LinearSolver, LinearSolvers, Pruned,

@@ -51,6 +51,10 @@ pub struct LinearCounters {
     pub numeric_s: f64,
     /// Seconds spent in solves.
     pub solve_s: f64,
+    /// Iterations of an iterative solver, over all solves.
+    pub iterations: u64,
+    /// Solves of an iterative solver that stopped at their iteration budget.
+    pub unconverged: u64,
 }
 
 impl LinearCounters {
@@ -63,6 +67,8 @@ impl LinearCounters {
         self.symbolic_s += other.symbolic_s;
         self.numeric_s += other.numeric_s;
         self.solve_s += other.solve_s;
+        self.iterations += other.iterations;
+        self.unconverged += other.unconverged;
     }
 }
 
