@@ -180,7 +180,7 @@ impl LinearSolver for BlockJacobiCg {
             it += 1;
             pattern.matvec(&self.values, &p, &mut ap, true);
             let curvature = dot(&p, &ap);
-            if !(curvature > 0.0) {
+            if curvature.is_nan() || curvature <= 0.0 {
                 result = Err(LinearError::NotPositiveDefinite);
                 break;
             }
