@@ -93,6 +93,20 @@ fn lattice(m: usize) -> (Arc<CscPattern>, Vec<Real>) {
     (pattern, values)
 }
 
+/// One solve from scratch: analysis, factorisation (or preconditioner), solve.
+fn solve_once(
+    s: &mut dyn LinearSolver,
+    pattern: &Arc<CscPattern>,
+    values: &[Real],
+    rhs: &[Real],
+) -> Vec<Real> {
+    s.analyze(pattern).unwrap();
+    s.factor(values).unwrap();
+    let mut x = rhs.to_vec();
+    s.solve(&mut x).unwrap();
+    x
+}
+
 fn bench(c: &mut Criterion) {
     let mut group = c.benchmark_group("linear_solve");
     group.sample_size(10);
@@ -101,38 +115,17 @@ fn bench(c: &mut Criterion) {
         let rhs: Vec<Real> = (0..pattern.n())
             .map(|i| ((i * 31) % 17) as Real - 8.0)
             .collect();
-        group.bench_with_input(BenchmarkId::new("cholesky", 3 * m * m * m), &m, |b, _| {
-            b.iter(|| {
-                let mut s = FaerCholesky::default();
-                s.analyze(&pattern).unwrap();
-                s.factor(&values).unwrap();
-                let mut x = rhs.clone();
-                s.solve(&mut x).unwrap();
-                x
-            })
+        let n = pattern.n();
+        group.bench_with_input(BenchmarkId::new("cholesky", n), &m, |b, _| {
+            b.iter(|| solve_once(&mut FaerCholesky::default(), &pattern, &values, &rhs))
         });
-        group.bench_with_input(
-            BenchmarkId::new("block_jacobi_cg", 3 * m * m * m),
-            &m,
-            |b, _| {
-                b.iter(|| {
-                    let mut s = BlockJacobiCg::default();
-                    s.analyze(&pattern).unwrap();
-                    s.factor(&values).unwrap();
-                    let mut x = rhs.clone();
-                    s.solve(&mut x).unwrap();
-                    x
-                })
-            },
-        );
+        group.bench_with_input(BenchmarkId::new("block_jacobi_cg", n), &m, |b, _| {
+            b.iter(|| solve_once(&mut BlockJacobiCg::default(), &pattern, &values, &rhs))
+        });
         let mut s = BlockJacobiCg::default();
-        s.analyze(&pattern).unwrap();
-        s.factor(&values).unwrap();
-        let mut x = rhs.clone();
-        s.solve(&mut x).unwrap();
+        solve_once(&mut s, &pattern, &values, &rhs);
         eprintln!(
-            "{} unknowns, {} stored entries: {} CG iterations per solve",
-            pattern.n(),
+            "{n} unknowns, {} stored entries: {} CG iterations per solve",
             pattern.nnz(),
             s.counters().iterations
         );
