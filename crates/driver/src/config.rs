@@ -181,13 +181,9 @@ impl SolverSection {
         positive("solver.tolerance.relative", t.relative)?;
         positive("solver.tolerance.absolute", t.absolute)?;
         positive("solver.neighbour_margin", self.neighbour_margin)?;
-        if self.max_iterations == 0 {
-            bail!("solver.max_iterations = 0 is invalid: expected at least 1");
-        }
+        at_least_one("solver.max_iterations", self.max_iterations)?;
         positive("solver.cg.tolerance", self.cg.tolerance)?;
-        if self.cg.max_iterations == 0 {
-            bail!("solver.cg.max_iterations = 0 is invalid: expected at least 1");
-        }
+        at_least_one("solver.cg.max_iterations", self.cg.max_iterations)?;
         let r = self.relax;
         positive("solver.relax.min_reduction", r.min_reduction)?;
         non_negative("solver.relax.handover", r.handover)?;
@@ -245,6 +241,13 @@ pub struct PackConfig {
 fn non_negative(field: &str, v: Real) -> Result<()> {
     if !(v.is_finite() && v >= 0.0) {
         bail!("{field} = {v} is invalid: expected a finite number >= 0");
+    }
+    Ok(())
+}
+
+fn at_least_one(field: &str, v: usize) -> Result<()> {
+    if v == 0 {
+        bail!("{field} = 0 is invalid: expected at least 1");
     }
     Ok(())
 }

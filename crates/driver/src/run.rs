@@ -372,6 +372,7 @@ pub fn run(
     timing.solve_s = c.newton.solve_s;
     timing.output_s = output_s;
     timing.total_s = t_all.elapsed().as_secs_f64();
+    let (linear_solver, linear) = (linear.names(), linear.counters());
     let s = Summary {
         grainpress_version: env!("CARGO_PKG_VERSION"),
         config_origin: origin,
@@ -379,13 +380,13 @@ pub fn run(
         n_particles: n,
         die_radius_m: rd,
         law: law_name,
-        linear_solver: linear.names(),
+        linear_solver: linear_solver.clone(),
         completed: summary.stopped.is_none(),
         protocol: &summary,
         jamming_onset: jam,
         steps: &steps,
         timing: &timing,
-        linear: &linear.counters(),
+        linear: &linear,
         neighbour_builds: c.neighbour_builds,
         peak_rss_bytes: peak_rss_bytes(),
     };
@@ -393,8 +394,8 @@ pub fn run(
     Ok(RunResult {
         rows,
         summary,
-        linear_solver: linear.names(),
-        linear: linear.counters(),
+        linear_solver,
+        linear,
     })
 }
 

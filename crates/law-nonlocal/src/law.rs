@@ -109,23 +109,15 @@ impl Tables {
 /// samples miss the maximum by far less than the margin.
 fn influence_bound(kernel: &CrossKernel, self_term: &SelfTerm) -> Real {
     const SAMPLES: usize = 4000;
-    let lo = -1.0;
-    let hi = kernel.cos_theta_max();
-    let k_max = (0..=SAMPLES)
-        .map(|i| {
-            kernel
-                .eval(lo + (hi - lo) * i as Real / SAMPLES as Real)
-                .k
-                .abs()
-        })
-        .fold(0.0, Real::max);
-    let (a_lo, a_hi) = (A_OVER_R_MIN.ln(), A_OVER_R_MAX.ln());
-    let s_max = (0..=SAMPLES)
-        .map(|i| {
-            let v = a_lo + (a_hi - a_lo) * i as Real / SAMPLES as Real;
-            self_term.eval(v.exp()).s.abs()
-        })
-        .fold(0.0, Real::max);
+    let sampled_max = |lo: Real, hi: Real, f: &dyn Fn(Real) -> Real| {
+        (0..=SAMPLES)
+            .map(|i| f(lo + (hi - lo) * i as Real / SAMPLES as Real).abs())
+            .fold(0.0, Real::max)
+    };
+    let k_max = sampled_max(-1.0, kernel.cos_theta_max(), &|c| kernel.eval(c).k);
+    let s_max = sampled_max(A_OVER_R_MIN.ln(), A_OVER_R_MAX.ln(), &|v| {
+        self_term.eval(v.exp()).s
+    });
     1.1 * (k_max + s_max)
 }
 

@@ -18,6 +18,7 @@ use grainpress_core::{Mat3, Real};
 use serde::{Deserialize, Serialize};
 
 use crate::linear::{LinearCounters, LinearError, LinearSolver};
+use crate::newton::dot;
 use crate::sparse::CscPattern;
 
 /// Settings of [`BlockJacobiCg`].
@@ -52,7 +53,7 @@ pub struct BlockJacobiCg {
     inverse_blocks: Vec<Mat3>,
     counters: LinearCounters,
     /// Work vectors of `solve`.
-    work: [Vec<Real>; 4],
+    work: [Vec<Real>; 5],
 }
 
 const BLOCK: usize = 3;
@@ -76,10 +77,6 @@ impl BlockJacobiCg {
             }
         }
     }
-}
-
-fn dot(a: &[Real], b: &[Real]) -> Real {
-    a.iter().zip(b).map(|(x, y)| x * y).sum()
 }
 
 impl LinearSolver for BlockJacobiCg {
@@ -162,9 +159,8 @@ impl LinearSolver for BlockJacobiCg {
             return Err(LinearError::Usage("solve before factor, or sizes disagree"));
         }
         self.counters.solves += 1;
-        let [mut x, mut r, mut z, mut p] = std::mem::take(&mut self.work);
-        let mut ap = vec![0.0; n];
-        for v in [&mut x, &mut r, &mut z, &mut p] {
+        let [mut x, mut r, mut z, mut p, mut ap] = std::mem::take(&mut self.work);
+        for v in [&mut x, &mut r, &mut z, &mut p, &mut ap] {
             v.clear();
             v.resize(n, 0.0);
         }
@@ -208,7 +204,7 @@ impl LinearSolver for BlockJacobiCg {
             }
             rhs.copy_from_slice(&x);
         }
-        self.work = [x, r, z, p];
+        self.work = [x, r, z, p, ap];
         self.counters.solve_s += t.elapsed().as_secs_f64();
         result
     }

@@ -248,7 +248,8 @@ fn norm(v: &[Real]) -> Real {
     v.iter().map(|x| x * x).sum::<Real>().sqrt()
 }
 
-fn dot(a: &[Real], b: &[Real]) -> Real {
+/// Dot product of two vectors of unknowns.
+pub(crate) fn dot(a: &[Real], b: &[Real]) -> Real {
     a.iter().zip(b).map(|(x, y)| x * y).sum()
 }
 
@@ -317,11 +318,6 @@ impl<L: LineSearch> Newton<L> {
             lambda: cfg.damping.initial,
             ..Outcome::before_iterating(Status::MaxIterations, ev.error, norm(&r))
         };
-        if !ev.error.is_finite() || r.iter().any(|x| !x.is_finite()) {
-            out.status = Status::NonFinite;
-            out.times = times;
-            return out;
-        }
         if let Err(_e) = linear.analyze(&pattern) {
             out.status = Status::LinearSolverFailed;
             out.times = times;
