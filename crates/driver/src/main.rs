@@ -38,6 +38,14 @@ enum Command {
         /// the last converged step and the exit status is 3.
         #[arg(long, value_name = "SECONDS", value_parser = time_limit)]
         time_limit: Option<std::time::Duration>,
+        /// Go on from the checkpoint.json of an earlier run of the same law, material and
+        /// protocol (the solver settings may differ); the bed is the checkpoint's.
+        #[arg(long, value_name = "CHECKPOINT")]
+        resume: Option<PathBuf>,
+        /// Stop after this load step (exit status 0); its checkpoint.json lets a later run
+        /// go on with --resume.
+        #[arg(long, value_name = "STEP")]
+        stop_after: Option<usize>,
     },
     /// Generate a bed by ballistic deposition from the [packing] section of a config.
     Pack {
@@ -131,6 +139,8 @@ fn real_main(cli: Cli) -> Result<ExitCode> {
             out,
             quiet,
             time_limit,
+            resume,
+            stop_after,
         } => {
             let out = out.unwrap_or_else(|| default_out(config.as_deref()));
             let (cfg, origin, base): (RunConfig, String, PathBuf) = match &config {
@@ -152,6 +162,8 @@ fn real_main(cli: Cli) -> Result<ExitCode> {
             let options = run::RunOptions {
                 progress: !quiet,
                 time_limit,
+                resume,
+                stop_after,
             };
             let res = run::run(&cfg, &origin, &base, &out, options)?;
             print!("{}", run::report(&res, &out));

@@ -15,7 +15,7 @@ pub struct OutputDir {
 }
 
 /// One row of `steps.csv`.
-#[derive(Debug, Clone, Default, serde::Serialize)]
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct StepRow {
     /// Load step (0 is the deposited bed).
     pub step: usize,

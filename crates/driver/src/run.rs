@@ -10,11 +10,11 @@ use grainpress_contact::Coupling;
 use grainpress_core::{Real, Vec3};
 use grainpress_loading::LoadingError;
 use grainpress_loading::die::{self, DieSummary, StepRecord, WALL_NAMES};
-use grainpress_model::{Scene, System};
+use grainpress_model::{Scene, State, System};
 use grainpress_solver::LinearCounters;
 use grainpress_stats::{Distribution, contact_distributions, coordination, wall_loads};
 use indicatif::{ProgressBar, ProgressStyle};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::config::{LinearKind, PackingSource, Protocol, RunConfig};
 use crate::output::{OutputDir, StepRow, peak_rss_bytes};
@@ -127,7 +127,7 @@ struct Summary<'a> {
     peak_rss_bytes: u64,
 }
 
-#[derive(Debug, Serialize, Clone, Copy)]
+#[derive(Debug, Serialize, Deserialize, Clone, Copy, PartialEq)]
 struct JamOnset {
     step: usize,
     rho: Real,
@@ -146,13 +146,101 @@ pub struct RunResult {
 }
 
 /// How a run is carried out, beside its config.
-#[derive(Clone, Copy, Debug, Default)]
+#[derive(Clone, Debug, Default)]
 pub struct RunOptions {
     /// Show a progress bar.
     pub progress: bool,
     /// Wall-time budget of the whole run: past it the step under way stops (status
     /// `time_limit`) and the outputs hold the last converged step.
     pub time_limit: Option<std::time::Duration>,
+    /// A `checkpoint.json` of an earlier run to go on from.
+    pub resume: Option<std::path::PathBuf>,
+    /// Stop after this load step, with the outputs and checkpoint of that step.
+    pub stop_after: Option<usize>,
+}
+
+/// File name of the checkpoint in an output folder.
+pub const CHECKPOINT: &str = "checkpoint.json";
+
+/// A run after a converged load step: written to `checkpoint.json` after every step, it is
+/// enough to go on from that step (`grainpress run <config> --resume <checkpoint>`) and to
+/// write the same outputs as a run that never stopped. The solver settings may differ from
+/// the run that wrote it; the law, material and protocol may not.
+#[derive(Debug, Serialize, Deserialize, PartialEq)]
+pub struct Checkpoint {
+    /// Version of the code that wrote it.
+    pub grainpress_version: String,
+    /// Where the protocol stands.
+    pub resume: die::Resume,
+    /// The `[law]`, `[material]` and `[protocol]` sections of the run, as written.
+    pub sections: serde_json::Value,
+    /// Die radius, metres.
+    pub die_radius_m: Real,
+    /// Sphere radii, metres.
+    pub radii: Vec<Real>,
+    /// Positions, walls and nonlocal terms.
+    pub state: State,
+    /// The rows of steps.csv so far.
+    pub rows: Vec<StepRow>,
+    /// The distributions recorded so far.
+    pub distributions: Vec<(usize, Vec<Distribution>)>,
+    /// The jamming onset, once detected.
+    jamming_onset: Option<JamOnset>,
+}
+
+/// The sections a resumed run must share with the run that wrote its checkpoint.
+fn fixed_sections(cfg: &RunConfig) -> Result<serde_json::Value> {
+    Ok(serde_json::json!({
+        "law": serde_json::to_value(&cfg.law)?,
+        "material": serde_json::to_value(cfg.material)?,
+        "protocol": serde_json::to_value(&cfg.protocol)?,
+    }))
+}
+
+impl Checkpoint {
+    /// Reads a checkpoint and checks it against the config of the resumed run.
+    pub fn read(path: &Path, cfg: &RunConfig, origin: &str) -> Result<Self> {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read checkpoint {}", path.display()))?;
+        let c: Self = serde_json::from_str(&text)
+            .with_context(|| format!("{}: not a grainpress checkpoint", path.display()))?;
+        let now = fixed_sections(cfg)?;
+        for key in ["law", "material", "protocol"] {
+            if c.sections[key] != now[key] {
+                anyhow::bail!(
+                    "{}: the checkpoint's [{key}] section, {}, differs from {origin}'s, {}; a \
+                     resumed run keeps the law, material and protocol of the run it goes on from",
+                    path.display(),
+                    c.sections[key],
+                    now[key]
+                );
+            }
+        }
+        let n = c.radii.len();
+        if c.state.centers.len() != n || c.state.walls.len() != WALL_NAMES.len() {
+            anyhow::bail!(
+                "{}: the checkpoint holds {} centres, {n} radii and {} walls; expected as many \
+                 centres as radii and {} walls",
+                path.display(),
+                c.state.centers.len(),
+                c.state.walls.len(),
+                WALL_NAMES.len()
+            );
+        }
+        let finite = c
+            .state
+            .centers
+            .iter()
+            .all(|x| x.iter().all(|v| v.is_finite()))
+            && c.radii.iter().all(|r| r.is_finite() && *r > 0.0);
+        if !finite {
+            anyhow::bail!(
+                "{}: the checkpoint holds a non-finite centre or radius",
+                path.display()
+            );
+        }
+        Ok(c)
+    }
 }
 
 /// Runs a die compaction from a config, writing into `out`.
@@ -170,8 +258,25 @@ pub fn run(
     let out = OutputDir::create(out)?;
     let mut timing = Timing::default();
 
+    let checkpoint = match &options.resume {
+        Some(p) => {
+            let c = Checkpoint::read(p, cfg, origin)?;
+            // The output folder can go on from here even if the first step fails.
+            out.write_json(CHECKPOINT, &c)?;
+            Some(c)
+        }
+        None => None,
+    };
     let t = Instant::now();
-    let bed = load_bed(&cfg.packing, base)?;
+    let bed = match &checkpoint {
+        // The bed of a resumed run is the checkpoint's: [packing] is not read again.
+        Some(c) => Bed {
+            centers: c.state.centers.clone(),
+            radii: c.radii.clone(),
+            die_radius: c.die_radius_m,
+        },
+        None => load_bed(&cfg.packing, base)?,
+    };
     timing.packing_s = t.elapsed().as_secs_f64();
     let n = bed.centers.len();
     anyhow::ensure!(n > 0, "{origin}: the bed holds no sphere");
@@ -199,6 +304,10 @@ pub fn run(
         );
     }
     let mut system = System::new(scene, law, cfg.solver.system());
+    if let Some(c) = &checkpoint {
+        system.restore_state(&c.state);
+    }
+    let sections = fixed_sections(cfg)?;
     // Cholesky (or CG) for the symmetric systems, LU for the coupled ones of a per-particle
     // law; a solver that is never handed a system costs nothing.
     let mut linear = cfg.solver.linear_solvers();
@@ -220,10 +329,26 @@ pub fn run(
             .progress_chars("=> "),
     );
 
-    let mut rows: Vec<StepRow> = Vec::new();
-    let mut steps: Vec<StepSummary> = Vec::new();
-    let mut dists: Vec<(usize, Vec<Distribution>)> = Vec::new();
-    let mut jam: Option<JamOnset> = None;
+    let (mut rows, mut dists, mut jam, resume) = match checkpoint {
+        Some(c) => {
+            tracing::info!(step = c.resume.step, "resuming");
+            bar.set_position(c.resume.step as u64);
+            (c.rows, c.distributions, c.jamming_onset, Some(c.resume))
+        }
+        None => (Vec::new(), Vec::new(), None, None),
+    };
+    let mut steps: Vec<StepSummary> = rows
+        .iter()
+        .map(|r| StepSummary {
+            step: r.step,
+            rho: r.rho,
+            newton_iters: r.newton_iters,
+            relax_iters: r.relax_iters,
+            substeps: r.substeps,
+            final_error: Real::NAN,
+            rebuilds: 0,
+        })
+        .collect();
     let mut t_step = Instant::now();
     let mut output_s = 0.0;
     let every = cfg.output.distributions_every;
@@ -234,6 +359,10 @@ pub fn run(
         &mut system,
         &newton,
         &mut linear,
+        die::Leg {
+            resume,
+            last_step: options.stop_after,
+        },
         |sys, rec: &StepRecord| {
             let t_out = Instant::now();
             let states = sys.contact_states();
@@ -317,6 +446,19 @@ pub fn run(
             }
             out.write_csv("steps.csv", &rows)
                 .map_err(|e| LoadingError::Observer(e.to_string()))?;
+            let checkpoint = Checkpoint {
+                grainpress_version: env!("CARGO_PKG_VERSION").to_string(),
+                resume: rec.resume,
+                sections: sections.clone(),
+                die_radius_m: rd,
+                radii: sys.scene.radii.clone(),
+                state: sys.save_state(),
+                rows: rows.clone(),
+                distributions: dists.clone(),
+                jamming_onset: jam,
+            };
+            out.write_json(CHECKPOINT, &checkpoint)
+                .map_err(|e| LoadingError::Observer(e.to_string()))?;
             bar.set_message(format!(
                 "rho {:.3}  Z {:.2}  newton {}",
                 rec.rho, z.z_mech, rec.newton_iters
@@ -381,7 +523,7 @@ pub fn run(
         die_radius_m: rd,
         law: law_name,
         linear_solver: linear_solver.clone(),
-        completed: summary.stopped.is_none(),
+        completed: summary.stopped.is_none() && summary.steps_done == summary.steps,
         protocol: &summary,
         jamming_onset: jam,
         steps: &steps,
@@ -435,6 +577,14 @@ pub fn report(res: &RunResult, out: &Path) -> String {
             t,
             "stopped at step {}: {:?} after {} iterations, residual {:.3e} (error measure {:.3e}), largest imbalance at particles {:?}; outputs hold the last converged step",
             stop.step, stop.status, stop.iterations, stop.residual, stop.error, stop.particles
+        );
+    }
+    if s.steps_done > 0 && (s.stopped.is_some() || s.steps_done < s.steps) {
+        let _ = writeln!(
+            t,
+            "to go on from step {}: --resume {}",
+            s.steps_done,
+            out.join(CHECKPOINT).display()
         );
     }
     let _ = writeln!(t, "outputs in {}", out.display());

@@ -278,3 +278,120 @@ fn every_shipped_config_parses_and_validates() {
     }
     assert!(n >= 9);
 }
+
+/// Columns of steps.csv without the wall time (which no two runs share).
+fn steps_without_time(path: &Path) -> Vec<Vec<String>> {
+    let text = std::fs::read_to_string(path).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let t = header.iter().position(|c| *c == "wall_s").unwrap();
+    lines
+        .map(|l| {
+            l.split(',')
+                .enumerate()
+                .filter(|(k, _)| *k != t)
+                .map(|(_, v)| v.to_string())
+                .collect()
+        })
+        .collect()
+}
+
+#[test]
+fn a_run_stopped_and_resumed_repeats_the_uninterrupted_run_exactly() {
+    // 50 spheres compacted past jamming: floppy steps, the onset and jammed steps.
+    let cfg_text = GOOD
+        .replace("steps = 5", "steps = 16")
+        .replace("rho_end = 0.55", "rho_end = 0.72");
+    let (o, dir) = run_config_with(&cfg_text, &["--stop-after", "9"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let cfg = dir.path().join("bad.toml");
+    let first = dir.path().join("out");
+    let report = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        report.contains("9/16 steps") && report.contains("--resume"),
+        "{report}"
+    );
+    assert_eq!(steps_without_time(&first.join("steps.csv")).len(), 9);
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(first.join("summary.json")).unwrap())
+            .unwrap();
+    assert_eq!(summary["completed"], false, "{summary}");
+    assert!(summary["protocol"]["stopped"].is_null(), "{summary}");
+
+    let whole = dir.path().join("whole");
+    let resumed = dir.path().join("resumed");
+    let checkpoint = first.join("checkpoint.json");
+    let cfg_s = cfg.to_str().unwrap();
+    let o = grainpress(&["run", cfg_s, "--out", whole.to_str().unwrap(), "--quiet"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = grainpress(&[
+        "run",
+        cfg_s,
+        "--out",
+        resumed.to_str().unwrap(),
+        "--quiet",
+        "--resume",
+        checkpoint.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let rows = steps_without_time(&whole.join("steps.csv"));
+    assert_eq!(rows.len(), 16);
+    assert_eq!(steps_without_time(&resumed.join("steps.csv")), rows);
+    for f in [
+        "final.csv",
+        "state.json",
+        "contacts.csv",
+        "distributions.csv",
+    ] {
+        assert_eq!(
+            std::fs::read(whole.join(f)).unwrap(),
+            std::fs::read(resumed.join(f)).unwrap(),
+            "{f} differs"
+        );
+    }
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(resumed.join("summary.json")).unwrap())
+            .unwrap();
+    let w: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(whole.join("summary.json")).unwrap())
+            .unwrap();
+    assert_eq!(s["completed"], true);
+    for k in [
+        "newton_iters_total",
+        "relax_iters_total",
+        "cutbacks",
+        "steps_done",
+    ] {
+        assert_eq!(s["protocol"][k], w["protocol"][k], "{k}");
+    }
+    // The resumed part holds the onset: it was detected after the checkpoint.
+    assert!(w["jamming_onset"]["step"].as_u64().unwrap() > 9, "{w}");
+    assert_eq!(s["jamming_onset"], w["jamming_onset"]);
+
+    // Another protocol cannot go on from it: the error names the checkpoint and the section.
+    let other = dir.path().join("other.toml");
+    std::fs::write(&other, cfg_text.replace("steps = 16", "steps = 17")).unwrap();
+    let o = grainpress(&[
+        "run",
+        other.to_str().unwrap(),
+        "--out",
+        dir.path().join("other").to_str().unwrap(),
+        "--resume",
+        checkpoint.to_str().unwrap(),
+    ]);
+    let e = stderr(&o);
+    assert_eq!(o.status.code(), Some(2), "{e}");
+    assert!(!e.contains("panicked"), "{e}");
+    assert!(
+        e.contains("checkpoint.json") && e.contains("[protocol]"),
+        "{e}"
+    );
+    assert!(!dir.path().join("other/steps.csv").exists());
+    let o = grainpress(&["run", cfg_s, "--resume", "/nonexistent/checkpoint.json"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(
+        stderr(&o).contains("/nonexistent/checkpoint.json"),
+        "{}",
+        stderr(&o)
+    );
+}

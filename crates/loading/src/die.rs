@@ -166,6 +166,8 @@ pub struct StepRecord {
     pub final_error: Real,
     /// Neighbour-list rebuilds during the step.
     pub rebuilds: usize,
+    /// Where a run resumed after this step starts.
+    pub resume: Resume,
 }
 
 /// Particles named in a [`Stop`].
@@ -224,29 +226,60 @@ pub struct DieSummary {
     pub stopped: Option<Stop>,
 }
 
+/// Where a resumed compaction starts: the system holds the equilibrium of load step `step`
+/// of a compaction that started with the punch at `h0`, with the work counted so far.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Resume {
+    /// The last converged step.
+    pub step: usize,
+    /// Initial punch height H0 of the compaction, metres.
+    pub h0: Real,
+    /// Newton iterations up to `step`.
+    pub newton_iters_total: usize,
+    /// FIRE iterations up to `step`.
+    pub relax_iters_total: usize,
+    /// Load-step cuts up to `step`.
+    pub cutbacks: usize,
+}
+
+/// The load steps one call of [`run`] makes: all of them by default.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Leg {
+    /// Go on from a converged step of an earlier run of the same protocol, which the system
+    /// holds.
+    pub resume: Option<Resume>,
+    /// Stop after this step (the summary then shows fewer steps done than asked, and no
+    /// [`Stop`]).
+    pub last_step: Option<usize>,
+}
+
 /// Runs the compaction on `system` (a die scene), calling `on_step` after every converged
-/// load step with the system at equilibrium.
+/// load step with the system at equilibrium, over the steps of `leg`.
 pub fn run<F>(
     cfg: &DieCompaction,
     system: &mut System,
     newton: &Newton,
     linear: &mut LinearSolvers,
+    leg: Leg,
     mut on_step: F,
 ) -> Result<DieSummary, LoadingError>
 where
     F: FnMut(&System, &StepRecord) -> Result<(), LoadingError>,
 {
     cfg.validate().map_err(LoadingError::Config)?;
-    let h0 = punch_height(&system.scene);
+    let resume = leg.resume;
+    let last = leg.last_step.map_or(cfg.steps, |l| l.min(cfg.steps));
+    let h0 = resume.map_or_else(|| punch_height(&system.scene), |r| r.h0);
+    let first = resume.map_or(1, |r| r.step + 1);
     let h_end = height_for_density(&system.scene, cfg.rho_end);
     let mut summary = DieSummary {
-        steps_done: 0,
+        steps_done: first - 1,
         steps: cfg.steps,
         h0,
         rho0: relative_density(&system.scene, h0),
-        newton_iters_total: 0,
-        relax_iters_total: 0,
-        cutbacks: 0,
+        newton_iters_total: resume.map_or(0, |r| r.newton_iters_total),
+        relax_iters_total: resume.map_or(0, |r| r.relax_iters_total),
+        cutbacks: resume.map_or(0, |r| r.cutbacks),
         stopped: None,
     };
     if h_end >= h0 {
@@ -260,7 +293,7 @@ where
     let mut last_increment: Option<Vec<Vec3>> = None;
     // Whether the last equilibrium carried load through the punch (the bed is jammed).
     let mut loaded = is_loaded(system);
-    for step in 1..=cfg.steps {
+    for step in first..=last {
         let _span = tracing::info_span!("load_step", step).entered();
         let h_start = punch_height(&system.scene);
         let h_target = h0 - dh * step as Real;
@@ -361,6 +394,13 @@ where
                     substeps: parts,
                     final_error: rep.outcome.final_error(),
                     rebuilds,
+                    resume: Resume {
+                        step,
+                        h0,
+                        newton_iters_total: summary.newton_iters_total,
+                        relax_iters_total: summary.relax_iters_total,
+                        cutbacks: summary.cutbacks,
+                    },
                 };
                 on_step(system, &rec)?;
             }

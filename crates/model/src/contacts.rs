@@ -133,6 +133,11 @@ impl ContactList {
             .fold(0.0, Real::max)
     }
 
+    /// Where the bodies were when the candidates were found: centres and walls.
+    pub fn origin(&self) -> (&[Vec3], &[Wall]) {
+        (&self.ref_centers, &self.ref_walls)
+    }
+
     /// The margin the candidates were found with, metres.
     pub fn margin(&self) -> Real {
         self.margin

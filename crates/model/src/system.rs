@@ -136,6 +136,14 @@ pub struct State {
     /// Nonlocal term of each candidate contact, by contact (per-particle laws only).
     #[serde(default)]
     pub gammas: Vec<(u32, Other, Real)>,
+    /// Centres at which the candidate contacts were found: a restored system finds the same
+    /// candidates, in the same order, and so repeats the arithmetic of the saved one
+    /// exactly. Empty: the candidates are found again where needed.
+    #[serde(default)]
+    pub list_centers: Vec<Vec3>,
+    /// Walls at which the candidate contacts were found (with `list_centers`).
+    #[serde(default)]
+    pub list_walls: Vec<grainpress_geom::Wall>,
 }
 
 /// Converged state of one contact.
@@ -187,15 +195,25 @@ impl System {
             .zip(&self.gammas)
             .map(|(c, g)| (c.i, c.other, *g))
             .collect();
+        let (list_centers, list_walls) = self.list.origin();
         State {
             centers: self.scene.centers.clone(),
             walls: self.scene.walls.clone(),
             gammas,
+            list_centers: list_centers.to_vec(),
+            list_walls: list_walls.to_vec(),
         }
     }
 
-    /// Restores a state saved by [`System::save_state`].
+    /// Restores a state saved by [`System::save_state`], with the candidate contacts it had.
     pub fn restore_state(&mut self, state: &State) {
+        let fits = state.list_centers.len() == self.scene.len()
+            && state.list_walls.len() == self.scene.walls.len();
+        if fits && self.list.origin() != (&state.list_centers[..], &state.list_walls[..]) {
+            self.scene.centers.clone_from(&state.list_centers);
+            self.scene.walls.clone_from(&state.list_walls);
+            self.rebuild();
+        }
         self.scene.centers.clone_from(&state.centers);
         self.scene.walls.clone_from(&state.walls);
         if self.list.is_stale(&self.scene) {

@@ -9,7 +9,7 @@
 use grainpress_core::Real;
 use grainpress_model::network::rattlers;
 use grainpress_model::{ContactState, Other};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// Coordination statistics.
 #[derive(Clone, Debug, Default, Serialize, PartialEq)]
@@ -110,7 +110,7 @@ pub fn wall_loads(
 }
 
 /// A distribution of a quantity normalised by its mean, as a histogram with moments.
-#[derive(Clone, Debug, Default, Serialize, PartialEq)]
+#[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
 pub struct Distribution {
     /// What is distributed (`force_pp`, `force_wall_punch`, `radius_pp`, ...).
     pub name: String,
