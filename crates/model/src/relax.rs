@@ -61,6 +61,9 @@ impl Default for RelaxConfig {
     }
 }
 
+/// Iterations between two progress reports in the log (debug level).
+const PROGRESS_EVERY: usize = 10_000;
+
 /// Iterations between two evaluations of the convergence measure.
 pub(crate) const CHECK_EVERY: usize = 10;
 
@@ -96,6 +99,10 @@ pub(crate) struct Fire {
     positive: usize,
     /// Iterations made.
     pub iterations: usize,
+    /// Iterations where the power turned negative and the velocities were zeroed.
+    pub uphill: usize,
+    /// Restarts from rest after a window without progress.
+    pub restarts: usize,
     /// The convergence measure at each check.
     pub errors: Vec<Real>,
     /// Index in `errors` where the current progress window opened (the last restart).
@@ -129,6 +136,8 @@ impl Fire {
             alpha: ALPHA_START,
             positive: 0,
             iterations: 0,
+            uphill: 0,
+            restarts: 0,
             errors: Vec::new(),
             window_start: 0,
         }
@@ -185,6 +194,17 @@ impl Fire {
                 let m = self.errors.len() - 1;
                 let progressed = m < self.window_start + window
                     || self.errors[m] < cfg.min_reduction * self.errors[m - window];
+                if self.iterations.is_multiple_of(PROGRESS_EVERY) {
+                    tracing::debug!(
+                        iteration = self.iterations,
+                        error = self.errors[m],
+                        ratio,
+                        dt = self.dt,
+                        uphill = self.uphill,
+                        restarts = self.restarts,
+                        "relaxation under way"
+                    );
+                }
                 if !progressed && ratio > cfg.restart_ratio {
                     self.restart();
                 } else if !progressed {
@@ -202,6 +222,7 @@ impl Fire {
 
     /// Starts the dynamics afresh from rest, with a fresh progress window.
     fn restart(&mut self) {
+        self.restarts += 1;
         self.velocity.iter_mut().for_each(|v| *v = Vec3::zeros());
         self.dt = DT_START;
         self.alpha = ALPHA_START;
@@ -263,6 +284,7 @@ impl Fire {
                 self.alpha *= F_ALPHA;
             }
         } else {
+            self.uphill += 1;
             self.velocity.iter_mut().for_each(|v| *v = Vec3::zeros());
             self.dt *= F_DEC;
             self.alpha = ALPHA_START;

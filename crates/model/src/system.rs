@@ -569,6 +569,8 @@ impl System {
         self.gammas = gammas;
         tracing::debug!(
             iterations = fire.iterations,
+            uphill = fire.uphill,
+            restarts = fire.restarts,
             first = fire.errors[0],
             last = fire.errors[fire.errors.len() - 1],
             "relaxation"
