@@ -34,6 +34,10 @@ pub struct ContactList {
     pub contacts: Vec<Contact>,
     /// Number of particle-particle candidates at the front of `contacts`.
     pub n_pairs: usize,
+    /// The particle-particle candidates again, compactly: (i, j, R_i + R_j). Loops that
+    /// visit every candidate to find the few closed ones (relaxation's force evaluation)
+    /// read these 16 bytes per candidate, not the whole [`Contact`].
+    pub reach: Vec<(u32, u32, Real)>,
     margin: Real,
     ref_centers: Vec<Vec3>,
     ref_walls: Vec<Wall>,
@@ -64,6 +68,13 @@ impl ContactList {
             });
         }
         let n_pairs = contacts.len();
+        let reach = contacts
+            .iter()
+            .map(|c| match c.other {
+                Other::Particle(j) => (c.i, j, scene.radii[c.i as usize] + scene.radii[j as usize]),
+                Other::Wall(_) => unreachable!("particle pairs come first"),
+            })
+            .collect();
         for (i, w) in walls {
             let b = match scene.walls[w as usize].shape {
                 WallShape::Plane { .. } => Counterpart::Plane,
@@ -78,6 +89,7 @@ impl ContactList {
         Self {
             contacts,
             n_pairs,
+            reach,
             margin,
             ref_centers: scene.centers.clone(),
             ref_walls: scene.walls.clone(),

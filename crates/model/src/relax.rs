@@ -335,41 +335,50 @@ fn forces(
     if let Some(p) = contact_force.as_deref_mut() {
         p.iter_mut().for_each(|p| *p = 0.0);
     }
-    for (ci, c) in list.contacts.iter().enumerate() {
+    // Particle pairs, from the compact list: most candidates are open, and are rejected on
+    // the squared distance without a square root or a look at the contact record.
+    for (ci, &(i, j, reach)) in list.reach.iter().enumerate() {
+        let (i, j) = (i as usize, j as usize);
+        let d = centers[i] - centers[j];
+        let dist2 = d.norm_squared();
+        let s = shift_of(shift, ci);
+        // A bound a little above the closing distance, so that the exact test below, the
+        // same arithmetic as the contact record's, decides every contact it lets through.
+        let bound = (reach + s).max(0.0) * (1.0 + 1e-12);
+        if dist2 > bound * bound {
+            continue;
+        }
+        let dist = dist2.sqrt();
+        let h = reach - dist + s;
+        if h <= 0.0 || dist == 0.0 {
+            continue;
+        }
+        let nf = law.normal_force(&list.contacts[ci].pair, h);
+        if let Some(p) = contact_force.as_deref_mut() {
+            p[ci] = nf.force;
+        }
+        let f = d * (nf.force / dist);
+        force[i] += f;
+        force[j] -= f;
+        stiffness[i] += nf.stiffness;
+        stiffness[j] += nf.stiffness;
+    }
+    for (ci, c) in list.contacts.iter().enumerate().skip(list.n_pairs) {
         let i = c.i as usize;
         let xi = centers[i];
-        match c.other {
-            Other::Particle(j) => {
-                let j = j as usize;
-                let d = xi - centers[j];
-                let dist = d.norm();
-                let h = scene.radii[i] + scene.radii[j] - dist + shift_of(shift, ci);
-                if h <= 0.0 || dist == 0.0 {
-                    continue;
-                }
-                let nf = law.normal_force(&c.pair, h);
-                if let Some(p) = contact_force.as_deref_mut() {
-                    p[ci] = nf.force;
-                }
-                let f = d * (nf.force / dist);
-                force[i] += f;
-                force[j] -= f;
-                stiffness[i] += nf.stiffness;
-                stiffness[j] += nf.stiffness;
-            }
-            Other::Wall(w) => {
-                let wall = &scene.walls[w as usize];
-                let h = scene.radii[i] - wall.signed_distance(&xi) + shift_of(shift, ci);
-                if h <= 0.0 {
-                    continue;
-                }
-                let nf = law.normal_force(&c.pair, h);
-                if let Some(p) = contact_force.as_deref_mut() {
-                    p[ci] = nf.force;
-                }
-                force[i] += wall.normal_at(&xi) * nf.force;
-                stiffness[i] += nf.stiffness;
-            }
+        let Other::Wall(w) = c.other else {
+            unreachable!("walls come after the particle pairs")
+        };
+        let wall = &scene.walls[w as usize];
+        let h = scene.radii[i] - wall.signed_distance(&xi) + shift_of(shift, ci);
+        if h <= 0.0 {
+            continue;
         }
+        let nf = law.normal_force(&c.pair, h);
+        if let Some(p) = contact_force.as_deref_mut() {
+            p[ci] = nf.force;
+        }
+        force[i] += wall.normal_at(&xi) * nf.force;
+        stiffness[i] += nf.stiffness;
     }
 }
