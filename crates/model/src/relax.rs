@@ -382,3 +382,121 @@ fn forces(
         stiffness[i] += nf.stiffness;
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use grainpress_core::Material;
+    use grainpress_geom::{NeighbourSearch, Wall};
+    use grainpress_law_hertz::Hertz;
+
+    use super::*;
+
+    /// The force loop with every candidate read from its full record, as the residual reads
+    /// it: the compact loop must give the same bits.
+    fn forces_from_records(scene: &Scene, list: &ContactList, shift: &[Real]) -> Vec<Vec3> {
+        let mut f = vec![Vec3::zeros(); scene.len()];
+        for (ci, c) in list.contacts.iter().enumerate() {
+            let i = c.i as usize;
+            match c.other {
+                Other::Particle(j) => {
+                    let j = j as usize;
+                    let d = scene.centers[i] - scene.centers[j];
+                    let dist = d.norm();
+                    let h = scene.radii[i] + scene.radii[j] - dist + shift_of(shift, ci);
+                    if h > 0.0 {
+                        let p = d * (Hertz.normal_force(&c.pair, h).force / dist);
+                        f[i] += p;
+                        f[j] -= p;
+                    }
+                }
+                Other::Wall(w) => {
+                    let wall = &scene.walls[w as usize];
+                    let x = scene.centers[i];
+                    let h = scene.radii[i] - wall.signed_distance(&x) + shift_of(shift, ci);
+                    if h > 0.0 {
+                        f[i] += wall.normal_at(&x) * Hertz.normal_force(&c.pair, h).force;
+                    }
+                }
+            }
+        }
+        f
+    }
+
+    #[test]
+    fn the_compact_force_loop_matches_the_contact_records_touching_pairs_included() {
+        let mat = Material {
+            young_modulus: 7e9,
+            poisson_ratio: 0.35,
+        };
+        // A chain of spheres, two pairs overlapping and one at a gap inside the margin, a pair
+        // exactly touching (h = 0, no force), and a floor under all of them.
+        let radii = [1.0e-4, 1.3e-4, 0.9e-4, 1.1e-4];
+        let gaps = [-2e-6, -5e-7, 3e-6];
+        let mut centers = vec![Vec3::new(0.0, 0.0, 0.99e-4)];
+        for k in 0..gaps.len() {
+            let (y, z) = (1e-6 * k as Real, radii[k + 1] - 1e-6);
+            let (dy, dz) = (y - centers[k].y, z - centers[k].z);
+            let reach = radii[k] + radii[k + 1] + gaps[k];
+            let x = centers[k].x + (reach * reach - dy * dy - dz * dz).sqrt();
+            centers.push(Vec3::new(x, y, z));
+        }
+        // Two equal spheres at exactly the sum of their radii: h = 0 in floating point too.
+        let r = 1.2e-4;
+        let mut radii = radii.to_vec();
+        radii.extend([r, r]);
+        centers.extend([Vec3::new(0.0, 1e-3, r), Vec3::new(r + r, 1e-3, r)]);
+        let scene = Scene {
+            materials: vec![mat; radii.len()],
+            centers,
+            radii,
+            walls: vec![Wall::plane("floor", Vec3::zeros(), Vec3::z())],
+        };
+        let list = ContactList::build(&scene, &mut NeighbourSearch::new(), 1e-5);
+        assert_eq!(list.reach.len(), list.n_pairs);
+        for (&(i, j, r), c) in list.reach.iter().zip(&list.contacts) {
+            assert_eq!((Other::Particle(j), i), (c.other, c.i));
+            assert_eq!(r, scene.radii[i as usize] + scene.radii[j as usize]);
+        }
+        for shift in [
+            vec![],
+            vec![1e-7; list.len()],
+            vec![4e-6; list.len()],
+            vec![-4e-6; list.len()],
+        ] {
+            let n = scene.len();
+            let (mut f, mut k) = (vec![Vec3::zeros(); n], vec![0.0; n]);
+            forces(
+                &scene,
+                &Hertz,
+                &list,
+                &shift,
+                &scene.centers,
+                &mut f,
+                &mut k,
+                None,
+            );
+            let want = forces_from_records(&scene, &list, &shift);
+            assert_eq!(f, want, "shift {:?}", shift.first());
+        }
+        // Without a shift only the two overlapping pairs carry force, not the touching one
+        // nor the one at a gap.
+        let (mut f, mut k) = (vec![Vec3::zeros(); 6], vec![0.0; 6]);
+        let mut per_contact = vec![0.0; list.len()];
+        let shift = [];
+        forces(
+            &scene,
+            &Hertz,
+            &list,
+            &shift,
+            &scene.centers,
+            &mut f,
+            &mut k,
+            Some(&mut per_contact),
+        );
+        let closed = per_contact[..list.n_pairs]
+            .iter()
+            .filter(|p| **p > 0.0)
+            .count();
+        assert_eq!((list.n_pairs, closed), (4, 2));
+    }
+}
