@@ -457,14 +457,16 @@ mod tests {
             assert_eq!((Other::Particle(j), i), (c.other, c.i));
             assert_eq!(r, scene.radii[i as usize] + scene.radii[j as usize]);
         }
+        let n = scene.len();
         for shift in [
             vec![],
             vec![1e-7; list.len()],
             vec![4e-6; list.len()],
             vec![-4e-6; list.len()],
         ] {
-            let n = scene.len();
             let (mut f, mut k) = (vec![Vec3::zeros(); n], vec![0.0; n]);
+            let mut per_contact = vec![0.0; list.len()];
+            let c = Some(&mut per_contact[..]);
             forces(
                 &scene,
                 &Hertz,
@@ -473,30 +475,16 @@ mod tests {
                 &scene.centers,
                 &mut f,
                 &mut k,
-                None,
+                c,
             );
             let want = forces_from_records(&scene, &list, &shift);
             assert_eq!(f, want, "shift {:?}", shift.first());
+            if shift.is_empty() {
+                // Only the two overlapping pairs carry force, not the touching one nor the
+                // one at a gap.
+                let closed = per_contact[..list.n_pairs].iter().filter(|p| **p > 0.0);
+                assert_eq!((list.n_pairs, closed.count()), (4, 2));
+            }
         }
-        // Without a shift only the two overlapping pairs carry force, not the touching one
-        // nor the one at a gap.
-        let (mut f, mut k) = (vec![Vec3::zeros(); 6], vec![0.0; 6]);
-        let mut per_contact = vec![0.0; list.len()];
-        let shift = [];
-        forces(
-            &scene,
-            &Hertz,
-            &list,
-            &shift,
-            &scene.centers,
-            &mut f,
-            &mut k,
-            Some(&mut per_contact),
-        );
-        let closed = per_contact[..list.n_pairs]
-            .iter()
-            .filter(|p| **p > 0.0)
-            .count();
-        assert_eq!((list.n_pairs, closed), (4, 2));
     }
 }
