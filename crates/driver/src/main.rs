@@ -156,8 +156,12 @@ fn real_main(cli: Cli) -> Result<ExitCode> {
                     PathBuf::from("."),
                 ),
             };
-            // A bad config writes nothing, not even the log.
+            // A bad config or checkpoint writes nothing, not even the log.
             cfg.validate(&origin)?;
+            let resume = match &resume {
+                Some(p) => Some(run::Checkpoint::read(p, &cfg, &origin)?),
+                None => None,
+            };
             init_logging(cli.verbose, Some(&out.join("log.jsonl")))?;
             let options = run::RunOptions {
                 progress: !quiet,

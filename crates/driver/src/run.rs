@@ -153,8 +153,8 @@ pub struct RunOptions {
     /// Wall-time budget of the whole run: past it the step under way stops (status
     /// `time_limit`) and the outputs hold the last converged step.
     pub time_limit: Option<std::time::Duration>,
-    /// A `checkpoint.json` of an earlier run to go on from.
-    pub resume: Option<std::path::PathBuf>,
+    /// A checkpoint of an earlier run to go on from ([`Checkpoint::read`]).
+    pub resume: Option<Checkpoint>,
     /// Stop after this load step, with the outputs and checkpoint of that step.
     pub stop_after: Option<usize>,
 }
@@ -166,7 +166,7 @@ pub const CHECKPOINT: &str = "checkpoint.json";
 /// enough to go on from that step (`grainpress run <config> --resume <checkpoint>`) and to
 /// write the same outputs as a run that never stopped. The solver settings may differ from
 /// the run that wrote it; the law, material and protocol may not.
-#[derive(Debug, Serialize, Deserialize, PartialEq)]
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 pub struct Checkpoint {
     /// Version of the code that wrote it.
     pub grainpress_version: String,
@@ -258,15 +258,11 @@ pub fn run(
     let out = OutputDir::create(out)?;
     let mut timing = Timing::default();
 
-    let checkpoint = match &options.resume {
-        Some(p) => {
-            let c = Checkpoint::read(p, cfg, origin)?;
-            // The output folder can go on from here even if the first step fails.
-            out.write_json(CHECKPOINT, &c)?;
-            Some(c)
-        }
-        None => None,
-    };
+    let checkpoint = options.resume;
+    if let Some(c) = &checkpoint {
+        // The output folder can go on from here even if the first step fails.
+        out.write_json(CHECKPOINT, c)?;
+    }
     let t = Instant::now();
     let bed = match &checkpoint {
         // The bed of a resumed run is the checkpoint's: [packing] is not read again.

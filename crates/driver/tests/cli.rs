@@ -386,8 +386,17 @@ fn a_run_stopped_and_resumed_repeats_the_uninterrupted_run_exactly() {
         e.contains("checkpoint.json") && e.contains("[protocol]"),
         "{e}"
     );
-    assert!(!dir.path().join("other/steps.csv").exists());
-    let o = grainpress(&["run", cfg_s, "--resume", "/nonexistent/checkpoint.json"]);
+    assert!(!dir.path().join("other").exists(), "nothing written");
+    let nowhere = dir.path().join("nowhere");
+    let o = grainpress(&[
+        "run",
+        cfg_s,
+        "--out",
+        nowhere.to_str().unwrap(),
+        "--resume",
+        "/nonexistent/checkpoint.json",
+    ]);
+    assert!(!nowhere.exists(), "nothing written");
     assert_eq!(o.status.code(), Some(2));
     assert!(
         stderr(&o).contains("/nonexistent/checkpoint.json"),
