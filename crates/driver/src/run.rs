@@ -164,7 +164,8 @@ pub const CHECKPOINT: &str = "checkpoint.json";
 
 /// A run after a converged load step: written to `checkpoint.json` after every step, it is
 /// enough to go on from that step (`grainpress run <config> --resume <checkpoint>`) and to
-/// write the same outputs as a run that never stopped. The solver settings may differ from
+/// write the same outputs as a run that never stopped (with the affine predictor: the secant
+/// predictor's last increment is not kept). The solver settings may differ from
 /// the run that wrote it; the law, material and protocol may not.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 pub struct Checkpoint {
