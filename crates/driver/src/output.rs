@@ -4,6 +4,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::Result;
+use grainpress_core::Vec3;
 use grainpress_io::write_atomic;
 use grainpress_model::{ContactState, Other};
 use grainpress_stats::Distribution;
@@ -108,6 +109,45 @@ impl OutputDir {
     /// Writes JSON.
     pub fn write_json<T: serde::Serialize>(&self, name: &str, v: &T) -> Result<()> {
         grainpress_io::write_json(&self.path(name), v)?;
+        Ok(())
+    }
+
+    /// Writes the positions where a load step gave up, with each particle's net force there
+    /// (x, y, z, r, fx, fy, fz, |f|). A run-away state with non-finite values is not written
+    /// (no NaN in an output), and the log says so.
+    pub fn write_unconverged(
+        &self,
+        name: &str,
+        centers: &[Vec3],
+        radii: &[f64],
+        imbalance: &[Vec3],
+    ) -> Result<()> {
+        let finite = centers
+            .iter()
+            .chain(imbalance)
+            .all(|v| v.iter().all(|x| x.is_finite()));
+        if !finite {
+            tracing::warn!("the stopped step's state is not finite; {name} not written");
+            return Ok(());
+        }
+        write_atomic(&self.path(name), |w| {
+            writeln!(w, "x,y,z,r,fx,fy,fz,f")?;
+            for ((c, r), f) in centers.iter().zip(radii).zip(imbalance) {
+                writeln!(
+                    w,
+                    "{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e}",
+                    c.x,
+                    c.y,
+                    c.z,
+                    r,
+                    f.x,
+                    f.y,
+                    f.z,
+                    f.norm()
+                )?;
+            }
+            Ok(())
+        })?;
         Ok(())
     }
 

@@ -159,6 +159,9 @@ pub struct RunOptions {
     pub stop_after: Option<usize>,
 }
 
+/// Where a stopped run's last attempt gave up, per particle (written only then).
+pub const UNCONVERGED: &str = "unconverged.csv";
+
 /// File name of the checkpoint in an output folder.
 pub const CHECKPOINT: &str = "checkpoint.json";
 
@@ -259,6 +262,12 @@ pub fn run(
     let out = OutputDir::create(out)?;
     let mut timing = Timing::default();
 
+    // A stopped earlier run into this folder left its unconverged state: not this run's.
+    let stale = out.path(UNCONVERGED);
+    if stale.is_file() {
+        std::fs::remove_file(&stale)
+            .with_context(|| format!("cannot remove {}", stale.display()))?;
+    }
     let checkpoint = options.resume;
     if let Some(c) = &checkpoint {
         // The output folder can go on from here even if the first step fails.
@@ -500,6 +509,13 @@ pub fn run(
         &header,
     )?;
     out.write_json("state.json", &system.save_state())?;
+    if let Some(u) = summary
+        .stopped
+        .as_ref()
+        .and_then(|s| s.unconverged.as_ref())
+    {
+        out.write_unconverged(UNCONVERGED, &u.centers, &system.scene.radii, &u.imbalance)?;
+    }
     output_s += t_out.elapsed().as_secs_f64();
 
     let c = &system.counters;
@@ -575,6 +591,13 @@ pub fn report(res: &RunResult, out: &Path) -> String {
             "stopped at step {}: {:?} after {} iterations, residual {:.3e} (error measure {:.3e}), largest imbalance at particles {:?}; outputs hold the last converged step",
             stop.step, stop.status, stop.iterations, stop.residual, stop.error, stop.particles
         );
+        if out.join(UNCONVERGED).is_file() {
+            let _ = writeln!(
+                t,
+                "where the step gave up, with each sphere's net force: {}",
+                out.join(UNCONVERGED).display()
+            );
+        }
     }
     if s.steps_done > 0 && (s.stopped.is_some() || s.steps_done < s.steps) {
         let _ = writeln!(

@@ -175,6 +175,10 @@ fn a_small_run_writes_every_output_file() {
     ] {
         assert!(dir.path().join("out").join(f).is_file(), "{f} missing");
     }
+    assert!(
+        !dir.path().join("out/unconverged.csv").exists(),
+        "only a stopped run has one"
+    );
     let steps = std::fs::read_to_string(dir.path().join("out/steps.csv")).unwrap();
     let header = steps.lines().next().unwrap();
     for col in [
@@ -223,6 +227,11 @@ fn a_time_limit_stops_the_run_with_its_converged_steps_kept() {
     assert!(steps.starts_with("step,rho,"), "header even without rows");
     assert_eq!(steps.lines().count() as u64, 1 + done);
     assert!(!steps.contains("NaN") && !steps.contains("false"));
+    // Where the stopped step gave up: every sphere, with its net force.
+    let u = std::fs::read_to_string(out.join("unconverged.csv")).unwrap();
+    assert!(u.starts_with("x,y,z,r,fx,fy,fz,f\n"), "{u}");
+    assert_eq!(u.lines().count(), 1 + 50);
+    assert!(!u.to_lowercase().contains("nan") && !u.contains("inf"));
     let e = grainpress(&["run", cfg.to_str().unwrap(), "--time-limit=-1"]);
     assert_eq!(e.status.code(), Some(2));
     assert!(stderr(&e).contains("--time-limit"), "{}", stderr(&e));

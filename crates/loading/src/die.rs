@@ -173,9 +173,8 @@ pub struct StepRecord {
 /// Particles named in a [`Stop`].
 const REPORTED_PARTICLES: usize = 5;
 
-/// The `count` particles with the largest net force, largest first.
-fn most_unbalanced(system: &System, count: usize) -> Vec<u32> {
-    let f = system.imbalance();
+/// The `count` particles with the largest net force `f`, largest first.
+fn most_unbalanced(f: &[Vec3], count: usize) -> Vec<u32> {
     let mut idx: Vec<u32> = (0..f.len() as u32).collect();
     // A run-away state has non-finite forces: those come first.
     let key = |i: u32| {
@@ -203,6 +202,19 @@ pub struct Stop {
     /// The particles with the largest force imbalance at the end of the last attempt,
     /// largest first (where the equilibrium was lost).
     pub particles: Vec<u32>,
+    /// Where the last attempt stopped, not converged: the centres and each particle's net
+    /// force (for diagnosis; the system itself holds the last converged step).
+    #[serde(skip)]
+    pub unconverged: Option<Unconverged>,
+}
+
+/// The positions where a load step gave up, and the force imbalance of each particle there.
+#[derive(Clone, Debug)]
+pub struct Unconverged {
+    /// Sphere centres, metres.
+    pub centers: Vec<Vec3>,
+    /// Net contact force on each sphere, newtons.
+    pub imbalance: Vec<Vec3>,
 }
 
 /// Summary of a compaction.
@@ -305,6 +317,7 @@ where
         let mut done: Option<(usize, SolveReport)> = None;
         let mut last_fail: Option<SolveReport> = None;
         let mut last_worst: Vec<u32> = Vec::new();
+        let mut unconverged: Option<Unconverged> = None;
         while cuts <= cfg.max_cuts {
             let parts = 1usize << cuts;
             system.restore_state(&saved);
@@ -329,7 +342,12 @@ where
                 if !rep.outcome.converged() {
                     ok = false;
                     last_fail = Some(rep);
-                    last_worst = most_unbalanced(system, REPORTED_PARTICLES);
+                    let imbalance = system.imbalance();
+                    last_worst = most_unbalanced(&imbalance, REPORTED_PARTICLES);
+                    unconverged = Some(Unconverged {
+                        centers: system.scene.centers.clone(),
+                        imbalance,
+                    });
                     break;
                 }
                 // Secant predictor input: the increment of this (sub-)step, scaled per dh.
@@ -420,6 +438,7 @@ where
                         .unwrap_or(Real::NAN),
                     error: f.outcome.final_error(),
                     particles: std::mem::take(&mut last_worst),
+                    unconverged: unconverged.take(),
                 });
                 if f_status == Status::TimeLimit {
                     tracing::warn!(step, "time limit reached during the step; stopping");
