@@ -68,6 +68,19 @@ pub struct StepRow {
     pub relax_iters: usize,
 }
 
+/// One row of `unconverged.csv`: a sphere and its net force where a step gave up.
+#[derive(Debug, Clone, Default, serde::Serialize)]
+struct UnconvergedRow {
+    x: f64,
+    y: f64,
+    z: f64,
+    r: f64,
+    fx: f64,
+    fy: f64,
+    fz: f64,
+    f: f64,
+}
+
 impl OutputDir {
     /// Creates (if needed) the folder.
     pub fn create(dir: &Path) -> Result<Self> {
@@ -130,25 +143,22 @@ impl OutputDir {
             tracing::warn!("the stopped step's state is not finite; {name} not written");
             return Ok(());
         }
-        write_atomic(&self.path(name), |w| {
-            writeln!(w, "x,y,z,r,fx,fy,fz,f")?;
-            for ((c, r), f) in centers.iter().zip(radii).zip(imbalance) {
-                writeln!(
-                    w,
-                    "{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e}",
-                    c.x,
-                    c.y,
-                    c.z,
-                    r,
-                    f.x,
-                    f.y,
-                    f.z,
-                    f.norm()
-                )?;
-            }
-            Ok(())
-        })?;
-        Ok(())
+        let rows: Vec<UnconvergedRow> = centers
+            .iter()
+            .zip(radii)
+            .zip(imbalance)
+            .map(|((c, &r), f)| UnconvergedRow {
+                x: c.x,
+                y: c.y,
+                z: c.z,
+                r,
+                fx: f.x,
+                fy: f.y,
+                fz: f.z,
+                f: f.norm(),
+            })
+            .collect();
+        self.write_csv(name, &rows)
     }
 
     /// Writes `distributions.csv`: one row per histogram bin, moments repeated per row.

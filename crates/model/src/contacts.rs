@@ -56,7 +56,9 @@ impl ContactList {
         let pairs = search.sphere_pairs(&scene.centers, &scene.radii, margin);
         let walls = search.wall_pairs(&scene.centers, &scene.radii, &scene.walls, margin);
         let mut contacts = Vec::with_capacity(pairs.len() + walls.len());
+        let mut reach = Vec::with_capacity(pairs.len());
         for [i, j] in pairs {
+            reach.push((i, j, scene.radii[i as usize] + scene.radii[j as usize]));
             let pair = ContactPair::new(
                 particle(scene, i as usize),
                 Counterpart::Particle(particle(scene, j as usize)),
@@ -68,13 +70,6 @@ impl ContactList {
             });
         }
         let n_pairs = contacts.len();
-        let reach = contacts
-            .iter()
-            .map(|c| match c.other {
-                Other::Particle(j) => (c.i, j, scene.radii[c.i as usize] + scene.radii[j as usize]),
-                Other::Wall(_) => unreachable!("particle pairs come first"),
-            })
-            .collect();
         for (i, w) in walls {
             let b = match scene.walls[w as usize].shape {
                 WallShape::Plane { .. } => Counterpart::Plane,
