@@ -97,7 +97,7 @@ pub struct Timing {
     pub output_s: f64,
 }
 
-#[derive(Debug, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 struct StepSummary {
     step: usize,
     rho: Real,
@@ -186,6 +186,8 @@ pub struct Checkpoint {
     pub state: State,
     /// The rows of steps.csv so far.
     pub rows: Vec<StepRow>,
+    /// The per-step entries of summary.json so far.
+    steps: Vec<StepSummary>,
     /// The distributions recorded so far.
     pub distributions: Vec<(usize, Vec<Distribution>)>,
     /// The jamming onset, once detected.
@@ -335,26 +337,20 @@ pub fn run(
             .progress_chars("=> "),
     );
 
-    let (mut rows, mut dists, mut jam, resume) = match checkpoint {
+    let (mut rows, mut steps, mut dists, mut jam, resume) = match checkpoint {
         Some(c) => {
             tracing::info!(step = c.resume.step, "resuming");
             bar.set_position(c.resume.step as u64);
-            (c.rows, c.distributions, c.jamming_onset, Some(c.resume))
+            (
+                c.rows,
+                c.steps,
+                c.distributions,
+                c.jamming_onset,
+                Some(c.resume),
+            )
         }
-        None => (Vec::new(), Vec::new(), None, None),
+        None => (Vec::new(), Vec::new(), Vec::new(), None, None),
     };
-    let mut steps: Vec<StepSummary> = rows
-        .iter()
-        .map(|r| StepSummary {
-            step: r.step,
-            rho: r.rho,
-            newton_iters: r.newton_iters,
-            relax_iters: r.relax_iters,
-            substeps: r.substeps,
-            final_error: Real::NAN,
-            rebuilds: 0,
-        })
-        .collect();
     let mut t_step = Instant::now();
     let mut output_s = 0.0;
     let every = cfg.output.distributions_every;
@@ -460,6 +456,7 @@ pub fn run(
                 radii: sys.scene.radii.clone(),
                 state: sys.save_state(),
                 rows: rows.clone(),
+                steps: steps.clone(),
                 distributions: dists.clone(),
                 jamming_onset: jam,
             };

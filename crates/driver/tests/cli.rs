@@ -376,6 +376,7 @@ fn a_run_stopped_and_resumed_repeats_the_uninterrupted_run_exactly() {
     // The resumed part holds the onset: it was detected after the checkpoint.
     assert!(w["jamming_onset"]["step"].as_u64().unwrap() > 9, "{w}");
     assert_eq!(s["jamming_onset"], w["jamming_onset"]);
+    assert_eq!(s["steps"], w["steps"], "per-step entries of summary.json");
 
     // Another protocol cannot go on from it: the error names the checkpoint and the section.
     let other = dir.path().join("other.toml");
