@@ -105,6 +105,9 @@ pub(crate) struct Fire {
     pub restarts: usize,
     /// The convergence measure at each check.
     pub errors: Vec<Real>,
+    /// The energy at the last check, for a law that has one (a stalled relaxation whose
+    /// energy still falls is rearranging the bed; one whose energy is flat is not).
+    energy: Option<Real>,
     /// Index in `errors` where the current progress window opened (the last restart).
     window_start: usize,
 }
@@ -139,12 +142,14 @@ impl Fire {
             uphill: 0,
             restarts: 0,
             errors: Vec::new(),
+            energy: None,
             window_start: 0,
         }
     }
 
     /// Iterates on `centers` (in place) until [`Stop`]. `error(centers)` is the solver's
-    /// convergence measure and the largest imbalance over the mean contact force,
+    /// convergence measure, the largest imbalance over the mean contact force and the energy
+    /// (if the law has one),
     /// `stale(centers)` tells when the list no longer covers the positions; no particle
     /// moves more than `trust` per iteration; the measure is taken every `check_every`
     /// iterations. `shift[c]`, if not empty, raises the overlap of candidate `c`: the gammas
@@ -163,15 +168,20 @@ impl Fire {
         trust: Real,
         check_every: usize,
         weights: &mut GammaWeights,
-        error: &mut dyn FnMut(&[Vec3], &mut [Real], &mut GammaWeights) -> (Real, Real),
+        error: &mut dyn FnMut(
+            &[Vec3],
+            &mut [Real],
+            &mut GammaWeights,
+        ) -> (Real, Real, Option<Real>),
         stale: &dyn Fn(&[Vec3]) -> bool,
         deadline: Option<std::time::Instant>,
     ) -> Stop {
         // Records the measure; returns whether FIRE is done and the imbalance ratio.
         let mut check =
             |fire: &mut Self, centers: &[Vec3], shift: &mut [Real], weights: &mut GammaWeights| {
-                let (e, ratio) = error(centers, shift, weights);
+                let (e, ratio, energy) = error(centers, shift, weights);
                 fire.errors.push(e);
+                fire.energy = energy;
                 (e <= 1.0 || ratio <= cfg.handover, ratio)
             };
         let window = (cfg.window / check_every).max(1);
@@ -199,6 +209,7 @@ impl Fire {
                         iteration = self.iterations,
                         error = self.errors[m],
                         ratio,
+                        energy = self.energy,
                         dt = self.dt,
                         uphill = self.uphill,
                         restarts = self.restarts,

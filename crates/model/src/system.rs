@@ -539,7 +539,7 @@ impl System {
                             *gi -= ri / kappa;
                         }
                     }
-                    (e.error, ratio)
+                    (e.error, ratio, e.energy)
                 };
                 let list = &self.list;
                 fire.run(
