@@ -585,8 +585,15 @@ pub fn report(res: &RunResult, out: &Path) -> String {
     if let Some(stop) = &s.stopped {
         let _ = writeln!(
             t,
-            "stopped at step {}: {:?} after {} iterations, residual {:.3e} (error measure {:.3e}), largest imbalance at particles {:?}; outputs hold the last converged step",
-            stop.step, stop.status, stop.iterations, stop.residual, stop.error, stop.particles
+            "stopped at step {}: {:?} after {} Newton and {} relaxation iterations on the step ({} in its last Newton run), residual {:.3e} (error measure {:.3e}), largest imbalance at particles {:?}; outputs hold the last converged step",
+            stop.step,
+            stop.status,
+            stop.step_newton_iters,
+            stop.step_relax_iters,
+            stop.iterations,
+            stop.residual,
+            stop.error,
+            stop.particles
         );
         if out.join(UNCONVERGED).is_file() {
             let _ = writeln!(

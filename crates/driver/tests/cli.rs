@@ -223,6 +223,19 @@ fn a_time_limit_stops_the_run_with_its_converged_steps_kept() {
     let done = summary["protocol"]["steps_done"].as_u64().unwrap();
     assert!(done < 100000, "{done}");
     assert_eq!(stopped["step"].as_u64(), Some(done + 1));
+    // The step's own work, all attempts included, besides the last Newton run's.
+    let work = |k: &str| {
+        stopped[k]
+            .as_u64()
+            .unwrap_or_else(|| panic!("{k}: {stopped}"))
+    };
+    assert!(work("step_newton_iters") >= work("iterations"), "{stopped}");
+    let _ = work("step_relax_iters");
+    let report = format!("{}{}", String::from_utf8_lossy(&o.stdout), stderr(&o));
+    assert!(
+        report.contains("relaxation iterations on the step"),
+        "{report}"
+    );
     let steps = std::fs::read_to_string(out.join("steps.csv")).unwrap();
     assert!(steps.starts_with("step,rho,"), "header even without rows");
     assert_eq!(steps.lines().count() as u64, 1 + done);

@@ -195,6 +195,10 @@ pub struct Stop {
     pub status: Status,
     /// Newton iterations of the last attempt.
     pub iterations: usize,
+    /// Newton iterations spent on the step, all attempts and cut sub-steps included.
+    pub step_newton_iters: usize,
+    /// FIRE relaxation iterations spent on the step, likewise.
+    pub step_relax_iters: usize,
     /// Residual norm at the end of the last attempt.
     pub residual: Real,
     /// Convergence measure at the end of the last attempt.
@@ -430,6 +434,8 @@ where
                     step,
                     status: f.outcome.status,
                     iterations: f.outcome.iterations,
+                    step_newton_iters: iters,
+                    step_relax_iters: relax_iters,
                     residual: f
                         .outcome
                         .residual_norms
