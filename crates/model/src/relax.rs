@@ -86,6 +86,12 @@ const F_DEC: Real = 0.5;
 const ALPHA_START: Real = 0.1;
 const F_ALPHA: Real = 0.99;
 
+/// The solver's view of a relaxation state (centres, gammas, gamma weights): the convergence
+/// measure, the largest imbalance over the mean contact force, and the energy if the law has
+/// one.
+pub(crate) type Measure<'a> =
+    dyn FnMut(&[Vec3], &mut [Real], &mut GammaWeights) -> (Real, Real, Option<Real>) + 'a;
+
 /// FIRE's state, kept across neighbour-list rebuilds within one solve.
 #[derive(Clone, Debug)]
 pub(crate) struct Fire {
@@ -168,11 +174,7 @@ impl Fire {
         trust: Real,
         check_every: usize,
         weights: &mut GammaWeights,
-        error: &mut dyn FnMut(
-            &[Vec3],
-            &mut [Real],
-            &mut GammaWeights,
-        ) -> (Real, Real, Option<Real>),
+        error: &mut Measure<'_>,
         stale: &dyn Fn(&[Vec3]) -> bool,
         deadline: Option<std::time::Instant>,
     ) -> Stop {
