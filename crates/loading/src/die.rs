@@ -320,7 +320,6 @@ where
         let mut cuts = 0;
         let mut done: Option<(usize, SolveReport)> = None;
         let mut last_fail: Option<SolveReport> = None;
-        let mut last_worst: Vec<u32> = Vec::new();
         let mut unconverged: Option<Unconverged> = None;
         while cuts <= cfg.max_cuts {
             let parts = 1usize << cuts;
@@ -346,11 +345,9 @@ where
                 if !rep.outcome.converged() {
                     ok = false;
                     last_fail = Some(rep);
-                    let imbalance = system.imbalance();
-                    last_worst = most_unbalanced(&imbalance, REPORTED_PARTICLES);
                     unconverged = Some(Unconverged {
                         centers: system.scene.centers.clone(),
-                        imbalance,
+                        imbalance: system.imbalance(),
                     });
                     break;
                 }
@@ -443,7 +440,9 @@ where
                         .copied()
                         .unwrap_or(Real::NAN),
                     error: f.outcome.final_error(),
-                    particles: std::mem::take(&mut last_worst),
+                    particles: unconverged.as_ref().map_or_else(Vec::new, |u| {
+                        most_unbalanced(&u.imbalance, REPORTED_PARTICLES)
+                    }),
                     unconverged: unconverged.take(),
                 });
                 if f_status == Status::TimeLimit {
