@@ -39,7 +39,8 @@ enum Command {
         #[arg(long, value_name = "SECONDS", value_parser = time_limit)]
         time_limit: Option<std::time::Duration>,
         /// Go on from the checkpoint.json of an earlier run of the same law, material and
-        /// protocol (the solver settings may differ); the bed is the checkpoint's.
+        /// load path (the solver settings and the protocol's max_cuts, predictor and
+        /// unconverged may differ); the bed is the checkpoint's.
         #[arg(long, value_name = "CHECKPOINT")]
         resume: Option<PathBuf>,
         /// Stop after this load step (exit status 0); its checkpoint.json lets a later run

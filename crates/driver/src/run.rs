@@ -168,8 +168,9 @@ pub const CHECKPOINT: &str = "checkpoint.json";
 /// A run after a converged load step: written to `checkpoint.json` after every step, it is
 /// enough to go on from that step (`grainpress run <config> --resume <checkpoint>`) and to
 /// write the same outputs as a run that never stopped (with the affine predictor: the secant
-/// predictor's last increment is not kept). The solver settings may differ from
-/// the run that wrote it; the law, material and protocol may not.
+/// predictor's last increment is not kept). The solver settings, and the protocol's
+/// choices of how a step is solved ([`die::SOLUTION_FIELDS`]), may differ from the run that
+/// wrote it; the law, material and load path may not.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 pub struct Checkpoint {
     /// Version of the code that wrote it.
@@ -203,6 +204,18 @@ fn fixed_sections(cfg: &RunConfig) -> Result<serde_json::Value> {
     }))
 }
 
+/// A `[protocol]` section without the fields that only choose how a step is solved
+/// ([`die::SOLUTION_FIELDS`]), which a resumed run may change; any other section as it is.
+fn load_path(section: &serde_json::Value) -> serde_json::Value {
+    let mut v = section.clone();
+    if let Some(d) = v.get_mut("die").and_then(|d| d.as_object_mut()) {
+        for f in die::SOLUTION_FIELDS {
+            d.remove(*f);
+        }
+    }
+    v
+}
+
 impl Checkpoint {
     /// Reads a checkpoint and checks it against the config of the resumed run.
     pub fn read(path: &Path, cfg: &RunConfig, origin: &str) -> Result<Self> {
@@ -212,7 +225,7 @@ impl Checkpoint {
             .with_context(|| format!("{}: not a grainpress checkpoint", path.display()))?;
         let now = fixed_sections(cfg)?;
         for key in ["law", "material", "protocol"] {
-            if c.sections[key] != now[key] {
+            if load_path(&c.sections[key]) != load_path(&now[key]) {
                 anyhow::bail!(
                     "{}: the checkpoint's [{key}] section, {}, differs from {origin}'s, {}; a \
                      resumed run keeps the law, material and protocol of the run it goes on from",
@@ -426,7 +439,7 @@ pub fn run(
                 punch_bottom_mismatch_rel: if fp > 0.0 { (fp - fb).abs() / fp } else { 0.0 },
                 newton_iters: rec.newton_iters,
                 substeps: rec.substeps,
-                converged: true,
+                converged: rec.converged,
                 wall_s: t_step.elapsed().as_secs_f64(),
                 relax_iters: rec.relax_iters,
             });
@@ -450,7 +463,7 @@ pub fn run(
                 .map_err(|e| LoadingError::Observer(e.to_string()))?;
             let checkpoint = Checkpoint {
                 grainpress_version: env!("CARGO_PKG_VERSION").to_string(),
-                resume: rec.resume,
+                resume: rec.resume.clone(),
                 sections: sections.clone(),
                 die_radius_m: rd,
                 radii: sys.scene.radii.clone(),
@@ -551,6 +564,25 @@ pub fn run(
     })
 }
 
+/// Sorted step numbers as ranges: `[3, 4, 5, 9]` gives "3-5, 9".
+fn step_ranges(steps: &[usize]) -> String {
+    let mut parts: Vec<String> = Vec::new();
+    let mut i = 0;
+    while i < steps.len() {
+        let mut j = i;
+        while j + 1 < steps.len() && steps[j + 1] == steps[j] + 1 {
+            j += 1;
+        }
+        parts.push(if j > i {
+            format!("{}-{}", steps[i], steps[j])
+        } else {
+            steps[i].to_string()
+        });
+        i = j + 1;
+    }
+    parts.join(", ")
+}
+
 /// The text printed after a run: where it got, how accurate, how long.
 pub fn report(res: &RunResult, out: &Path) -> String {
     let s = &res.summary;
@@ -565,6 +597,7 @@ pub fn report(res: &RunResult, out: &Path) -> String {
         let worst = res
             .rows
             .iter()
+            .filter(|r| r.converged)
             .map(|r| r.max_imbalance_rel)
             .fold(0.0, f64::max);
         let _ = writeln!(
@@ -579,7 +612,21 @@ pub fn report(res: &RunResult, out: &Path) -> String {
         let total: f64 = res.rows.iter().map(|r| r.wall_s).sum();
         let _ = writeln!(
             t,
-            "error: max force imbalance {worst:.2e} of the mean contact force over all steps (the absolute floor governs steps carrying almost no load); time {total:.2} s in steps"
+            "error: max force imbalance {worst:.2e} of the mean contact force over all converged steps (the absolute floor governs steps carrying almost no load); time {total:.2} s in steps"
+        );
+    }
+    if !s.unconverged_steps.is_empty() {
+        let worst = res
+            .rows
+            .iter()
+            .filter(|r| !r.converged)
+            .map(|r| r.max_imbalance_rel)
+            .fold(0.0, f64::max);
+        let _ = writeln!(
+            t,
+            "not converged: {} steps accepted without reaching the tolerance (unconverged = \"accept\"): {}; largest imbalance {worst:.2e} of the mean contact force there; steps.csv marks them converged = false",
+            s.unconverged_steps.len(),
+            step_ranges(&s.unconverged_steps)
         );
     }
     if let Some(stop) = &s.stopped {

@@ -427,3 +427,99 @@ fn a_run_stopped_and_resumed_repeats_the_uninterrupted_run_exactly() {
         stderr(&o)
     );
 }
+
+#[test]
+fn accepted_unconverged_steps_are_flagged_and_the_run_goes_on_to_the_jammed_branch() {
+    // 50 spheres past jamming on budgets too small for the steps before the onset: Newton
+    // 3 iterations, FIRE 300, one cut.
+    let starved = GOOD
+        .replace("steps = 5", "steps = 16\nmax_cuts = 1")
+        .replace("rho_end = 0.55", "rho_end = 0.72")
+        + "\n[solver]\nmax_iterations = 3\n\n[solver.relax]\nmax_iterations = 300\n";
+    let (o, dir) = run_config(&starved);
+    assert_eq!(o.status.code(), Some(3), "{}", stderr(&o));
+    let stopped_at = {
+        let s: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(dir.path().join("out/summary.json")).unwrap(),
+        )
+        .unwrap();
+        s["protocol"]["stopped"]["step"].as_u64().unwrap() as usize
+    };
+    let strict = steps_without_time(&dir.path().join("out/steps.csv"));
+    assert_eq!(strict.len(), stopped_at - 1);
+
+    let accept = starved.replace("max_cuts = 1", "max_cuts = 1\nunconverged = \"accept\"");
+    let cfg = dir.path().join("accept.toml");
+    std::fs::write(&cfg, &accept).unwrap();
+    let whole = dir.path().join("whole");
+    let o = grainpress(&[
+        "run",
+        cfg.to_str().unwrap(),
+        "--out",
+        whole.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let report = String::from_utf8_lossy(&o.stdout);
+    assert!(report.contains("16/16 steps"), "{report}");
+    assert!(report.contains("not converged:"), "{report}");
+    assert!(
+        stderr(&o).contains("accepted without converging"),
+        "{}",
+        stderr(&o)
+    );
+    let rows = steps_without_time(&whole.join("steps.csv"));
+    assert_eq!(rows.len(), 16);
+    let header = std::fs::read_to_string(whole.join("steps.csv")).unwrap();
+    assert!(!header.contains("NaN") && !header.to_lowercase().contains("inf"));
+    let col = |name: &str| {
+        header
+            .lines()
+            .next()
+            .unwrap()
+            .split(',')
+            .filter(|c| *c != "wall_s")
+            .position(|c| c == name)
+            .unwrap()
+    };
+    let flagged: Vec<u64> = rows
+        .iter()
+        .filter(|r| r[col("converged")] == "false")
+        .map(|r| r[col("step")].parse().unwrap())
+        .collect();
+    // The steps the strict run converged are the same; the one it stopped at is the first
+    // flagged; the jammed steps after the flagged ones converge again.
+    assert_eq!(&rows[..strict.len()], &strict[..]);
+    assert_eq!(
+        flagged.first().copied(),
+        Some(stopped_at as u64),
+        "{flagged:?}"
+    );
+    assert_eq!(rows[15][col("converged")], "true", "{rows:?}");
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(whole.join("summary.json")).unwrap())
+            .unwrap();
+    assert_eq!(s["completed"], true);
+    assert_eq!(
+        s["protocol"]["unconverged_steps"],
+        serde_json::json!(flagged)
+    );
+
+    // The strict run's checkpoint takes the accepting protocol (the load path is the same)
+    // and the resumed run repeats the whole one.
+    let resumed = dir.path().join("resumed");
+    let o = grainpress(&[
+        "run",
+        cfg.to_str().unwrap(),
+        "--out",
+        resumed.to_str().unwrap(),
+        "--quiet",
+        "--resume",
+        dir.path().join("out/checkpoint.json").to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(steps_without_time(&resumed.join("steps.csv")), rows);
+    assert_eq!(
+        std::fs::read(whole.join("final.csv")).unwrap(),
+        std::fs::read(resumed.join("final.csv")).unwrap()
+    );
+}

@@ -2,7 +2,9 @@
 //! z = 0 and a rigid flat punch at z = H moved down in equal steps from the top of the bed
 //! to the height of a target relative density. Every step starts from the previous
 //! equilibrium (with a predictor) and must reach static equilibrium; a step that does not
-//! converge is cut into halves, down to `max_cuts` times, and the cut is reported.
+//! converge is cut into halves, down to `max_cuts` times, and the cut is reported. A run may
+//! instead accept a step whose solve spent its iterations without converging (`unconverged =
+//! "accept"`): the step is kept, flagged, with its error, and the run goes on.
 
 use std::f64::consts::PI;
 
@@ -35,6 +37,35 @@ pub struct DieCompaction {
     pub max_cuts: u32,
     /// Starting state of each step once the bed carries load.
     pub predictor: Predictor,
+    /// What a step whose solve spends its iterations without converging does.
+    pub unconverged: IfUnconverged,
+}
+
+/// The fields of `[protocol.die]` that choose how a step is solved, not where the punch
+/// goes: a run resumed from a checkpoint may change them.
+pub const SOLUTION_FIELDS: &[&str] = &["max_cuts", "predictor", "unconverged"];
+
+/// What a load step does when the last attempt `max_cuts` allows (the step cut into
+/// 2^max_cuts sub-steps) still ends without converging because its solve ran out of
+/// iterations or list rebuilds, or stopped making progress (`MaxIterations`, `Outdated`,
+/// `Stagnated`). Other failures (a
+/// diverging solve, a failed line search or factorisation) stop the run in either case, and
+/// so does the time limit.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum IfUnconverged {
+    /// Cut the step into halves, down to `max_cuts` times, then stop the run with the last
+    /// converged step kept. The default: every recorded step is an equilibrium.
+    #[default]
+    Stop,
+    /// Keep the state each sub-step of that last attempt reached and go on, the step flagged
+    /// as not converged with its error (steps.csv `converged`, summary.json
+    /// `unconverged_steps`). For the fragile range just below jamming, where a large bed
+    /// unloads itself by rearranging over millions of relaxation iterations and smaller
+    /// steps do not help (docs/results/reference-study.md; there `max_cuts = 0` keeps the
+    /// first attempt): the run gets past it to the jammed branch, and the statistics of the
+    /// flagged steps are those of a state not yet at rest.
+    Accept,
 }
 
 /// Predictor of a jammed step's starting state (below jamming the bed is left in place and
@@ -58,6 +89,7 @@ impl Default for DieCompaction {
             rho_end: 1.0,
             max_cuts: 6,
             predictor: Predictor::default(),
+            unconverged: IfUnconverged::default(),
         }
     }
 }
@@ -164,6 +196,8 @@ pub struct StepRecord {
     pub substeps: usize,
     /// Convergence measure at the end (<= 1 converged).
     pub final_error: Real,
+    /// False for a step accepted without converging ([`IfUnconverged::Accept`]).
+    pub converged: bool,
     /// Neighbour-list rebuilds during the step.
     pub rebuilds: usize,
     /// Where a run resumed after this step starts.
@@ -238,13 +272,15 @@ pub struct DieSummary {
     pub relax_iters_total: usize,
     /// Load-step cuts in total.
     pub cutbacks: usize,
+    /// Steps accepted without converging ([`IfUnconverged::Accept`]), in order.
+    pub unconverged_steps: Vec<usize>,
     /// Set when the run stopped early; the system then holds the last converged state.
     pub stopped: Option<Stop>,
 }
 
 /// Where a resumed compaction starts: the system holds the equilibrium of load step `step`
 /// of a compaction that started with the punch at `h0`, with the work counted so far.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Resume {
     /// The last converged step.
     pub step: usize,
@@ -256,10 +292,13 @@ pub struct Resume {
     pub relax_iters_total: usize,
     /// Load-step cuts up to `step`.
     pub cutbacks: usize,
+    /// Steps up to `step` accepted without converging.
+    #[serde(default)]
+    pub unconverged_steps: Vec<usize>,
 }
 
 /// The load steps one call of [`run`] makes: all of them by default.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct Leg {
     /// Go on from a converged step of an earlier run of the same protocol, which the system
     /// holds.
@@ -283,7 +322,7 @@ where
     F: FnMut(&System, &StepRecord) -> Result<(), LoadingError>,
 {
     cfg.validate().map_err(LoadingError::Config)?;
-    let resume = leg.resume;
+    let resume = leg.resume.as_ref();
     let last = leg.last_step.map_or(cfg.steps, |l| l.min(cfg.steps));
     let h0 = resume.map_or_else(|| punch_height(&system.scene), |r| r.h0);
     let first = resume.map_or(1, |r| r.step + 1);
@@ -296,6 +335,7 @@ where
         newton_iters_total: resume.map_or(0, |r| r.newton_iters_total),
         relax_iters_total: resume.map_or(0, |r| r.relax_iters_total),
         cutbacks: resume.map_or(0, |r| r.cutbacks),
+        unconverged_steps: resume.map_or_else(Vec::new, |r| r.unconverged_steps.clone()),
         stopped: None,
     };
     if h_end >= h0 {
@@ -321,11 +361,14 @@ where
         let mut done: Option<(usize, SolveReport)> = None;
         let mut last_fail: Option<SolveReport> = None;
         let mut unconverged: Option<Unconverged> = None;
+        // Largest error of a (sub-)step accepted without converging.
+        let mut accepted: Option<Real> = None;
         while cuts <= cfg.max_cuts {
             let parts = 1usize << cuts;
             system.restore_state(&saved);
             let mut ok = true;
             let mut report = None;
+            accepted = None;
             for k in 1..=parts {
                 let h_prev = punch_height(&system.scene);
                 let h = h_start + (h_target - h_start) * k as Real / parts as Real;
@@ -342,7 +385,31 @@ where
                 iters += rep.iterations;
                 relax_iters += rep.relax_iterations;
                 rebuilds += rep.rebuilds;
-                if !rep.outcome.converged() {
+                let spent = matches!(
+                    rep.outcome.status,
+                    Status::MaxIterations | Status::Stagnated | Status::Outdated
+                );
+                // The last attempt allowed keeps what it reached ([`IfUnconverged::Accept`]).
+                if !rep.outcome.converged()
+                    && spent
+                    && cfg.unconverged == IfUnconverged::Accept
+                    && cuts == cfg.max_cuts
+                    && system
+                        .imbalance()
+                        .iter()
+                        .all(|f| f.iter().all(|v| v.is_finite()))
+                {
+                    let error = rep.outcome.final_error();
+                    tracing::warn!(
+                        step,
+                        status = ?rep.outcome.status,
+                        relax_iterations = rep.relax_iterations,
+                        newton_iterations = rep.iterations,
+                        error,
+                        "load step accepted without converging (unconverged = \"accept\")"
+                    );
+                    accepted = Some(accepted.map_or(error, |e: Real| e.max(error)));
+                } else if !rep.outcome.converged() {
                     ok = false;
                     last_fail = Some(rep);
                     unconverged = Some(Unconverged {
@@ -404,6 +471,9 @@ where
                 loaded = is_loaded(system);
                 summary.cutbacks += cuts as usize;
                 summary.steps_done = step;
+                if accepted.is_some() {
+                    summary.unconverged_steps.push(step);
+                }
                 let rec = StepRecord {
                     step,
                     height: h_target,
@@ -411,7 +481,8 @@ where
                     newton_iters: iters,
                     relax_iters,
                     substeps: parts,
-                    final_error: rep.outcome.final_error(),
+                    final_error: accepted.unwrap_or_else(|| rep.outcome.final_error()),
+                    converged: accepted.is_none(),
                     rebuilds,
                     resume: Resume {
                         step,
@@ -419,6 +490,7 @@ where
                         newton_iters_total: summary.newton_iters_total,
                         relax_iters_total: summary.relax_iters_total,
                         cutbacks: summary.cutbacks,
+                        unconverged_steps: summary.unconverged_steps.clone(),
                     },
                 };
                 on_step(system, &rec)?;
