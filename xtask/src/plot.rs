@@ -1,6 +1,7 @@
 //! `cargo xtask plot`: the curves of one or more die runs against relative density, from
 //! their `steps.csv` (coordination number, punch and die-wall pressure), as SVG, and a
-//! table of the same at chosen densities.
+//! table of the same at chosen densities. Steps a run accepted without converging
+//! (`converged = false`) are drawn as open circles on the curve.
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -21,6 +22,8 @@ struct Row {
     z: f64,
     punch: f64,
     die: f64,
+    /// False for a step accepted without converging (a `converged` column; true without).
+    converged: bool,
 }
 
 const COLOURS: [RGBColor; 6] = [
@@ -46,6 +49,7 @@ impl Run {
             &path,
             &["rho", "z_mech", "punch_pressure_pa", "die_wall_pressure_pa"],
         )?;
+        let converged = cols.head.iter().position(|h| h == "converged");
         let mut rows = Vec::new();
         for (line, rec) in rdr.records().enumerate() {
             let rec = rec?;
@@ -54,6 +58,15 @@ impl Run {
                 z: cols.number(&rec, line, 1)?,
                 punch: cols.number(&rec, line, 2)?,
                 die: cols.number(&rec, line, 3)?,
+                converged: match converged.map(|c| &rec[c]) {
+                    None | Some("true") => true,
+                    Some("false") => false,
+                    Some(other) => bail!(
+                        "{} line {}: `converged` = `{other}` is not true or false",
+                        path.display(),
+                        line + 2
+                    ),
+                },
             });
         }
         if rows.is_empty() {
@@ -243,10 +256,26 @@ fn chart(
                     .map(|r| (r.rho, f(r)))
                     .filter(|(_, v)| v.is_finite() && (!log || *v >= lo))
                     .collect();
+                let open: Vec<(f64, f64)> = run
+                    .rows
+                    .iter()
+                    .filter(|r| !r.converged)
+                    .map(|r| (r.rho, f(r)))
+                    .filter(|(_, v)| v.is_finite() && (!log || *v >= lo))
+                    .collect();
+                let label = if open.is_empty() {
+                    run.label.clone()
+                } else {
+                    format!("{} (o: not converged)", run.label)
+                };
                 chart
                     .draw_series(LineSeries::new(pts, colour.stroke_width(2)))?
-                    .label(run.label.clone())
+                    .label(label)
                     .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], colour));
+                chart.draw_series(
+                    open.into_iter()
+                        .map(|p| Circle::new(p, 4, colour.stroke_width(1))),
+                )?;
             }
             chart
                 .configure_series_labels()
@@ -302,6 +331,41 @@ mod tests {
             Run::read(&csv.display().to_string()).is_err(),
             "a spec needs a label"
         );
+    }
+
+    #[test]
+    fn steps_accepted_without_converging_are_open_circles() {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::write(
+            dir.path().join("steps.csv"),
+            "rho,z_mech,punch_pressure_pa,die_wall_pressure_pa,converged\n\
+             0.6,4,1e3,5e2,true\n0.7,5,1e4,5e3,false\n0.8,8,3e6,1e6,true\n",
+        )
+        .unwrap();
+        let run = Run::read(&format!("a={}", dir.path().display())).unwrap();
+        let out = dir.path().join("plots");
+        plot(&[run], &out, &[]).unwrap();
+        for f in ["z.svg", "punch.svg", "die_wall.svg"] {
+            let svg = std::fs::read_to_string(out.join(f)).unwrap();
+            assert_eq!(svg.matches("<circle").count(), 1, "{f}");
+            assert!(svg.contains("not converged"), "{f}");
+        }
+        // Without unconverged steps there is no circle.
+        let csv = write_run(dir.path(), &[(0.6, 4.0, 1e3), (0.8, 8.0, 3e6)]);
+        let run = Run::read(&format!("a={}", csv.display())).unwrap();
+        plot(&[run], &out, &[]).unwrap();
+        let svg = std::fs::read_to_string(out.join("z.svg")).unwrap();
+        assert!(!svg.contains("<circle") && !svg.contains("not converged"));
+        std::fs::write(
+            dir.path().join("steps.csv"),
+            "rho,z_mech,punch_pressure_pa,die_wall_pressure_pa,converged\n0.6,4,1,1,maybe\n",
+        )
+        .unwrap();
+        let err = Run::read(&format!("a={}", dir.path().display()))
+            .err()
+            .expect("an error")
+            .to_string();
+        assert!(err.contains("line 2") && err.contains("maybe"), "{err}");
     }
 
     #[test]
