@@ -107,6 +107,12 @@ pub struct SolveReport {
     pub relax_iterations: usize,
 }
 
+/// The state of least error a solve has passed through.
+#[derive(Default)]
+struct Best {
+    kept: Option<(Real, State)>,
+}
+
 /// A scene with its law and contacts, ready to be solved for static equilibrium.
 #[derive(Debug)]
 pub struct System {
@@ -328,12 +334,54 @@ impl System {
 
     /// Solves for static equilibrium from the current positions. If bodies move beyond the
     /// neighbour margin during the solve, the contacts are rebuilt and the solve resumed.
+    ///
+    /// A solve that spends its iterations or rebuilds, or stagnates (`MaxIterations`,
+    /// `Outdated`, `Stagnated`), leaves the system in the state of least error it passed
+    /// through (after a relaxation or a Newton run), reported as its final error: Newton
+    /// far from balance can raise the largest imbalance while it lowers the energy, and a
+    /// caller that keeps an unconverged state should keep the best one.
     pub fn solve(&mut self, newton: &Newton, linear: &mut LinearSolvers) -> SolveReport {
+        let mut best = Best::default();
+        let mut report = self.solve_tracked(newton, linear, &mut best);
+        let spent = matches!(
+            report.outcome.status,
+            Status::MaxIterations | Status::Outdated | Status::Stagnated
+        );
+        if spent && let Some((error, state)) = best.kept.take() {
+            if error < report.outcome.final_error() {
+                self.restore_state(&state);
+                let (e, _, norm) = self.measure_now();
+                tracing::debug!(
+                    from = report.outcome.final_error(),
+                    to = e,
+                    "unconverged solve: back to its state of least error"
+                );
+                report.outcome.errors.push(e);
+                report.outcome.residual_norms.push(norm);
+            }
+        }
+        report
+    }
+
+    /// Keeps the current state in `best` if its error is the least so far.
+    fn note(&self, best: &mut Best, error: Real) {
+        if error.is_finite() && best.kept.as_ref().is_none_or(|(e, _)| error < *e) {
+            best.kept = Some((error, self.save_state()));
+        }
+    }
+
+    fn solve_tracked(
+        &mut self,
+        newton: &Newton,
+        linear: &mut LinearSolvers,
+        best: &mut Best,
+    ) -> SolveReport {
         // Rebuilds interrupting Newton (bounded) and in all (reported).
         let (mut rebuilds, mut all_rebuilds) = (0, 0);
         let mut iterations = 0;
         self.refresh_contacts();
         let mut relax_iterations = self.relax(&mut all_rebuilds, newton.deadline);
+        self.note(best, self.measure_now().0);
         // The run's time budget, checked after each relaxation (Newton checks it itself).
         let time_up = |sys: &Self, iterations, rebuilds, relax_iterations| {
             newton.past_deadline().then(|| SolveReport {
@@ -369,6 +417,9 @@ impl System {
             self.counters.newton.accumulate(&outcome.times);
             iterations += outcome.iterations;
             self.set_positions(&u);
+            if !frozen {
+                self.note(best, outcome.final_error());
+            }
             if outcome.status == Status::TimeLimit {
                 return SolveReport {
                     outcome,
@@ -399,6 +450,7 @@ impl System {
                     all_rebuilds += 1;
                 }
                 relax_iterations += self.relax(&mut all_rebuilds, newton.deadline);
+                self.note(best, self.measure_now().0);
                 if let Some(report) = time_up(self, iterations, all_rebuilds, relax_iterations) {
                     return report;
                 }
@@ -448,6 +500,7 @@ impl System {
             {
                 self.refresh_contacts();
                 relax_iterations += self.relax(&mut all_rebuilds, newton.deadline);
+                self.note(best, self.measure_now().0);
                 stagnations += 1;
                 if let Some(report) = time_up(self, iterations, all_rebuilds, relax_iterations) {
                     return report;
@@ -470,6 +523,7 @@ impl System {
             // The bodies moved far: a rearrangement, which relaxation does far more cheaply
             // than damped Newton steps cut to the trust region.
             relax_iterations += self.relax(&mut all_rebuilds, newton.deadline);
+            self.note(best, self.measure_now().0);
             if let Some(report) = time_up(self, iterations, all_rebuilds, relax_iterations) {
                 return report;
             }

@@ -6,7 +6,7 @@ use grainpress_core::{Material, Real, Vec3};
 use grainpress_geom::Wall;
 use grainpress_law_hertz::Hertz;
 use grainpress_model::{RelaxConfig, Scene, SolveReport, System, SystemConfig};
-use grainpress_solver::{Backtracking, LinearSolvers, Newton};
+use grainpress_solver::{Backtracking, LinearSolvers, Newton, NewtonConfig};
 
 const R: Real = 1.25e-4;
 const MAT: Material = Material {
@@ -137,4 +137,71 @@ fn a_loaded_block_is_handed_to_newton_and_matches_newton_alone() {
     for f in &wall {
         assert!((f - wall[0]).abs() <= 1e-8 * wall[0], "{f} vs {}", wall[0]);
     }
+}
+
+/// 27 spheres in a 3x3x3 block squeezed by six planes, each pushed off its place by a
+/// pseudo-random amount up to `jumble` radii.
+fn jumbled_block(jumble: Real, relax_iterations: usize) -> System {
+    let half = 3.0 * R - 0.05 * R;
+    let mut centers = Vec::new();
+    let mut k = 0.0;
+    for a in [-2.0, 0.0, 2.0] {
+        for b in [-2.0, 0.0, 2.0] {
+            for c in [-2.0, 0.0, 2.0] {
+                k += 1.0;
+                let w = |f: Real| jumble * R * (k * f).sin();
+                centers.push(Vec3::new(a * R + w(1.3), b * R + w(2.9), c * R + w(4.1)));
+            }
+        }
+    }
+    let walls = vec![
+        Wall::plane("x-", Vec3::new(-half, 0.0, 0.0), Vec3::x()),
+        Wall::plane("x+", Vec3::new(half, 0.0, 0.0), -Vec3::x()),
+        Wall::plane("y-", Vec3::new(0.0, -half, 0.0), Vec3::y()),
+        Wall::plane("y+", Vec3::new(0.0, half, 0.0), -Vec3::y()),
+        Wall::plane("z-", Vec3::new(0.0, 0.0, -half), Vec3::z()),
+        Wall::plane("z+", Vec3::new(0.0, 0.0, half), -Vec3::z()),
+    ];
+    let relax = RelaxConfig {
+        max_iterations: relax_iterations,
+        window: relax_iterations,
+        ..Default::default()
+    };
+    system(centers, walls, relax)
+}
+
+#[test]
+fn an_unconverged_solve_ends_in_its_state_of_least_error() {
+    // Budgets far too small for these jumbled blocks: FIRE, then a few Newton iterations
+    // from far off balance, which may raise the largest imbalance while lowering the energy.
+    let newton = |max_iterations| {
+        Newton::new(
+            NewtonConfig {
+                max_iterations,
+                ..Default::default()
+            },
+            Backtracking::default(),
+        )
+    };
+    let mut went_back = 0;
+    for jumble in [0.1, 0.2, 0.3, 0.4] {
+        for fire in [20, 50, 100] {
+            let mut after_fire = jumbled_block(jumble, fire);
+            let fire_only = after_fire.solve(&newton(0), &mut LinearSolvers::default());
+            let mut sys = jumbled_block(jumble, fire);
+            let rep = sys.solve(&newton(3), &mut LinearSolvers::default());
+            if rep.outcome.converged() {
+                continue;
+            }
+            let e = rep.outcome.final_error();
+            assert!(
+                e <= fire_only.outcome.final_error(),
+                "jumble {jumble}, FIRE {fire}: {e} after Newton, {} after FIRE",
+                fire_only.outcome.final_error()
+            );
+            // Going back appends the error of the state gone back to after Newton's.
+            went_back += usize::from(rep.outcome.errors.len() > rep.iterations + 1);
+        }
+    }
+    assert!(went_back > 0, "no solve went back to an earlier state");
 }
