@@ -105,7 +105,9 @@ pub fn bench(
         rho_max = rho_max.max(num("rho").as_f64().unwrap_or(0.0));
         per_step.push(json!({"step": num("step"), "rho": num("rho"),
             "newton_iters": num("newton_iters"), "relax_iters": num("relax_iters"),
-            "substeps": num("substeps"), "wall_s": num("wall_s")}));
+            "substeps": num("substeps"), "wall_s": num("wall_s"),
+            "converged": row.get("converged").and_then(Value::as_str).map(|s| s == "true"),
+            "max_imbalance_rel": num("max_imbalance_rel")}));
     }
     let p = &summary["protocol"];
     let t = &summary["timing"];
@@ -124,6 +126,7 @@ pub fn bench(
         "newton_iters_total": p["newton_iters_total"],
         "relax_iters_total": p["relax_iters_total"],
         "cutbacks": p["cutbacks"],
+        "unconverged_steps": p["unconverged_steps"],
         "time_limit_s": time_limit,
         "stopped": p["stopped"],
         "jamming_onset": summary["jamming_onset"],
@@ -143,10 +146,11 @@ pub fn bench(
     let path = root.join("target/bench").join(format!("{name}.json"));
     grainpress_io::write_json(&path, &record)?;
     let line = format!(
-        "{name}: {} spheres, {} of {} steps to rho {rho_max:.4}, {wall_s:.1} s, {} Newton iterations, {} relaxation iterations, {} cut-backs, peak RSS {:.0} MiB",
+        "{name}: {} spheres, {} of {} steps to rho {rho_max:.4} ({} accepted without converging), {wall_s:.1} s, {} Newton iterations, {} relaxation iterations, {} cut-backs, peak RSS {:.0} MiB",
         summary["n_particles"],
         p["steps_done"],
         p["steps"],
+        p["unconverged_steps"].as_array().map_or(0, Vec::len),
         p["newton_iters_total"],
         p["relax_iters_total"],
         p["cutbacks"],

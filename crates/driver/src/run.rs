@@ -105,7 +105,15 @@ struct StepSummary {
     relax_iters: usize,
     substeps: usize,
     final_error: Real,
+    /// False for a step accepted without converging (checkpoints older than the field hold
+    /// converged steps only).
+    #[serde(default = "yes")]
+    converged: bool,
     rebuilds: usize,
+}
+
+fn yes() -> bool {
+    true
 }
 
 #[derive(Debug, Serialize)]
@@ -450,6 +458,7 @@ pub fn run(
                 relax_iters: rec.relax_iters,
                 substeps: rec.substeps,
                 final_error: rec.final_error,
+                converged: rec.converged,
                 rebuilds: rec.rebuilds,
             });
             // The onset's distributions are kept whatever `distributions_every` says.

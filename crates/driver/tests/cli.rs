@@ -503,6 +503,14 @@ fn accepted_unconverged_steps_are_flagged_and_the_run_goes_on_to_the_jammed_bran
         s["protocol"]["unconverged_steps"],
         serde_json::json!(flagged)
     );
+    let in_summary: Vec<u64> = s["steps"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|e| e["converged"] == false)
+        .map(|e| e["step"].as_u64().unwrap())
+        .collect();
+    assert_eq!(in_summary, flagged);
 
     // The strict run's checkpoint takes the accepting protocol (the load path is the same)
     // and the resumed run repeats the whole one.
