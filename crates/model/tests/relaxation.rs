@@ -77,6 +77,18 @@ fn an_unloaded_cluster_is_relaxed_without_newton() {
     assert!(worst_overlap(&sys) < 1e-7, "{}", worst_overlap(&sys));
 }
 
+/// Six planes bounding the cube |x|, |y|, |z| <= `half`, facing in.
+fn box_walls(half: Real) -> Vec<Wall> {
+    vec![
+        Wall::plane("x-", Vec3::new(-half, 0.0, 0.0), Vec3::x()),
+        Wall::plane("x+", Vec3::new(half, 0.0, 0.0), -Vec3::x()),
+        Wall::plane("y-", Vec3::new(0.0, -half, 0.0), Vec3::y()),
+        Wall::plane("y+", Vec3::new(0.0, half, 0.0), -Vec3::y()),
+        Wall::plane("z-", Vec3::new(0.0, 0.0, -half), Vec3::z()),
+        Wall::plane("z+", Vec3::new(0.0, 0.0, half), -Vec3::z()),
+    ]
+}
+
 /// Eight spheres in a 2x2x2 simple-cubic block squeezed by six planes, started off their
 /// places: a loaded equilibrium, unique, with every wall contact carrying the same force.
 fn block(relax: RelaxConfig) -> (System, SolveReport) {
@@ -103,14 +115,7 @@ fn block(relax: RelaxConfig) -> (System, SolveReport) {
             c * R + 0.5 * wobble,
         ));
     }
-    let walls = vec![
-        Wall::plane("x-", Vec3::new(-half, 0.0, 0.0), Vec3::x()),
-        Wall::plane("x+", Vec3::new(half, 0.0, 0.0), -Vec3::x()),
-        Wall::plane("y-", Vec3::new(0.0, -half, 0.0), Vec3::y()),
-        Wall::plane("y+", Vec3::new(0.0, half, 0.0), -Vec3::y()),
-        Wall::plane("z-", Vec3::new(0.0, 0.0, -half), Vec3::z()),
-        Wall::plane("z+", Vec3::new(0.0, 0.0, half), -Vec3::z()),
-    ];
+    let walls = box_walls(half);
     let mut sys = system(centers, walls, relax);
     let rep = solve(&mut sys);
     (sys, rep)
@@ -154,14 +159,7 @@ fn jumbled_block(jumble: Real, relax_iterations: usize) -> System {
             }
         }
     }
-    let walls = vec![
-        Wall::plane("x-", Vec3::new(-half, 0.0, 0.0), Vec3::x()),
-        Wall::plane("x+", Vec3::new(half, 0.0, 0.0), -Vec3::x()),
-        Wall::plane("y-", Vec3::new(0.0, -half, 0.0), Vec3::y()),
-        Wall::plane("y+", Vec3::new(0.0, half, 0.0), -Vec3::y()),
-        Wall::plane("z-", Vec3::new(0.0, 0.0, -half), Vec3::z()),
-        Wall::plane("z+", Vec3::new(0.0, 0.0, half), -Vec3::z()),
-    ];
+    let walls = box_walls(half);
     let relax = RelaxConfig {
         max_iterations: relax_iterations,
         window: relax_iterations,
