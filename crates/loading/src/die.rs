@@ -385,13 +385,8 @@ where
                 iters += rep.iterations;
                 relax_iters += rep.relax_iterations;
                 rebuilds += rep.rebuilds;
-                let spent = matches!(
-                    rep.outcome.status,
-                    Status::MaxIterations | Status::Stagnated | Status::Outdated
-                );
                 // The last attempt allowed keeps what it reached ([`IfUnconverged::Accept`]).
-                if !rep.outcome.converged()
-                    && spent
+                if rep.outcome.status.spent()
                     && cfg.unconverged == IfUnconverged::Accept
                     && cuts == cfg.max_cuts
                     && system

@@ -343,11 +343,9 @@ impl System {
     pub fn solve(&mut self, newton: &Newton, linear: &mut LinearSolvers) -> SolveReport {
         let mut best = Best::default();
         let mut report = self.solve_tracked(newton, linear, &mut best);
-        let spent = matches!(
-            report.outcome.status,
-            Status::MaxIterations | Status::Outdated | Status::Stagnated
-        );
-        if spent && let Some((error, state)) = best.kept.take() {
+        if report.outcome.status.spent()
+            && let Some((error, state)) = best.kept.take()
+        {
             if error < report.outcome.final_error() {
                 self.restore_state(&state);
                 let (e, _, norm) = self.measure_now();

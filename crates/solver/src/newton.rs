@@ -155,6 +155,18 @@ pub enum Status {
     TimeLimit,
 }
 
+impl Status {
+    /// True for a solve that ended unconverged because it spent its iterations or list
+    /// rebuilds, or stopped making progress (`MaxIterations`, `Outdated`, `Stagnated`), not
+    /// because it failed or was stopped.
+    pub fn spent(self) -> bool {
+        matches!(
+            self,
+            Status::MaxIterations | Status::Outdated | Status::Stagnated
+        )
+    }
+}
+
 /// Seconds spent per phase of a solve.
 #[derive(Clone, Debug, Default, Serialize, PartialEq)]
 pub struct PhaseTimes {
