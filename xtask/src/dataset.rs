@@ -86,9 +86,12 @@ pub fn is_plate_dataset(text: &str) -> bool {
         .any(|l| l.trim_start_matches('#').trim_start().starts_with("test:"))
 }
 
+/// Files passed over by [`read_dir`], each with the reason it was skipped.
+pub type Skipped = Vec<(PathBuf, String)>;
+
 /// Reads every plate dataset in `dir` (sorted by file name). Files without a `# test:` header
 /// (tables for unit tests) are returned in the second list with the reason they were skipped.
-pub fn read_dir(dir: &Path) -> Result<(Vec<Dataset>, Vec<(PathBuf, String)>)> {
+pub fn read_dir(dir: &Path) -> Result<(Vec<Dataset>, Skipped)> {
     let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
         .with_context(|| format!("cannot read the data folder {}", dir.display()))?
         .filter_map(|e| e.ok().map(|e| e.path()))

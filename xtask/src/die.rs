@@ -12,6 +12,8 @@ use anyhow::{Context, Result};
 use grainpress_driver::config::{RunConfig, parse};
 use grainpress_driver::output::StepRow;
 
+use crate::svg::Points;
+
 /// The study's settings.
 #[derive(Clone, Debug)]
 pub struct Study {
@@ -428,12 +430,12 @@ impl StudyReport {
     /// tolerance, points labelled by step count. Runs with zero deviation (the reference) or
     /// without a result are left out.
     pub fn svg(&self) -> String {
-        let series: Vec<(f64, Vec<(f64, f64, usize)>)> = self
+        let series: Vec<(f64, Points)> = self
             .study
             .tolerances
             .iter()
             .map(|&t| {
-                let mut pts: Vec<(f64, f64, usize)> = self
+                let mut pts: Points = self
                     .runs
                     .iter()
                     .filter(|r| r.tol == t && r.max_p_dev.is_finite() && r.max_p_dev > 0.0)

@@ -6,6 +6,9 @@ const COLOURS: [&str; 6] = [
     "#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#17becf",
 ];
 
+/// Points of a log-log series: (x, y, label).
+pub type Points = Vec<(f64, f64, usize)>;
+
 /// Decades [lo, hi] covering the positive values.
 fn decades(v: impl Iterator<Item = f64>) -> (f64, f64) {
     let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
@@ -25,7 +28,7 @@ pub fn log_log_plot(
     title: &str,
     x_label: &str,
     y_label: &str,
-    series: &[(String, Vec<(f64, f64, usize)>)],
+    series: &[(String, Points)],
 ) -> String {
     let (w, h) = (720.0, 480.0);
     let (l, r, t, b) = (80.0, 150.0, 40.0, 60.0);

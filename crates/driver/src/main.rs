@@ -126,10 +126,17 @@ fn main() -> ExitCode {
     }
 }
 
+/// Writes a command's report to stdout as it is, with no newline added.
+// The binary's single place that writes to stdout; everything else logs or returns text.
+#[allow(clippy::print_stdout)]
+fn emit(text: &str) {
+    print!("{text}");
+}
+
 /// `grainpress plates` and `grainpress box`.
 fn single_sphere(verbose: u8, args: &plates::PlatesArgs, enclosure: Enclosure) -> Result<ExitCode> {
     init_logging(verbose, None)?;
-    print!("{}", plates::run(args, enclosure)?);
+    emit(&plates::run(args, enclosure)?);
     Ok(ExitCode::SUCCESS)
 }
 
@@ -171,7 +178,7 @@ fn real_main(cli: Cli) -> Result<ExitCode> {
                 stop_after,
             };
             let res = run::run(&cfg, &origin, &base, &out, options)?;
-            print!("{}", run::report(&res, &out));
+            emit(&run::report(&res, &out));
             Ok(match &res.summary.stopped {
                 None => ExitCode::SUCCESS,
                 Some(_) => ExitCode::from(3),
@@ -182,13 +189,13 @@ fn real_main(cli: Cli) -> Result<ExitCode> {
             let out = out.unwrap_or_else(|| default_out(Some(&config)));
             let cfg: PackConfig = config::read(&config)?;
             let text = pack::pack(&cfg, &config, &out)?;
-            print!("{text}");
+            emit(&text);
             Ok(ExitCode::SUCCESS)
         }
         Command::Laws {
             command: LawsCommand::List,
         } => {
-            print!("{}", grainpress_driver::laws_list());
+            emit(&grainpress_driver::laws_list());
             Ok(ExitCode::SUCCESS)
         }
         Command::Plates(args) => single_sphere(cli.verbose, &args, Enclosure::TwoPlates),

@@ -245,6 +245,7 @@ impl Fire {
 
     /// One FIRE iteration: mix the velocity towards the force, or stop and restart when
     /// the power turns negative; then a semi-implicit Euler step.
+    #[allow(clippy::too_many_arguments)]
     fn step(
         &mut self,
         scene: &Scene,
@@ -333,6 +334,7 @@ fn norm(field: &[Vec3]) -> Real {
 }
 
 /// Net contact force on each particle and the sum of the normal stiffnesses of its contacts.
+#[allow(clippy::too_many_arguments)]
 fn forces(
     scene: &Scene,
     law: &dyn ContactLaw,

@@ -345,18 +345,17 @@ impl System {
         let mut report = self.solve_tracked(newton, linear, &mut best);
         if report.outcome.status.spent()
             && let Some((error, state)) = best.kept.take()
+            && error < report.outcome.final_error()
         {
-            if error < report.outcome.final_error() {
-                self.restore_state(&state);
-                let (e, _, norm) = self.measure_now();
-                tracing::debug!(
-                    from = report.outcome.final_error(),
-                    to = e,
-                    "unconverged solve: back to its state of least error"
-                );
-                report.outcome.errors.push(e);
-                report.outcome.residual_norms.push(norm);
-            }
+            self.restore_state(&state);
+            let (e, _, norm) = self.measure_now();
+            tracing::debug!(
+                from = report.outcome.final_error(),
+                to = e,
+                "unconverged solve: back to its state of least error"
+            );
+            report.outcome.errors.push(e);
+            report.outcome.residual_norms.push(norm);
         }
         report
     }

@@ -68,7 +68,7 @@ fn lattice(m: usize) -> (Arc<CscPattern>, Vec<Real>) {
         }
     }
     let mut entries = Vec::new();
-    for (&(bi, bj), _) in &blocks {
+    for &(bi, bj) in blocks.keys() {
         for a in 0..3 {
             for b in 0..3 {
                 let (r, c) = (3 * bi + a, 3 * bj + b);

@@ -348,6 +348,8 @@ impl<L: LinearSolver> Pruned<L> {
             self.kept.clear();
             let mut entries = Vec::new();
             for c in 0..full.n() {
+                // CSC loop: k indexes rows and values together.
+                #[allow(clippy::needless_range_loop)]
                 for k in cp[c]..cp[c + 1] {
                     if keep(k, c) {
                         self.kept.push(k);

@@ -31,6 +31,10 @@ pub struct Evaluation {
 pub trait Problem {
     /// Number of unknowns.
     fn len(&self) -> usize;
+    /// True when the problem has no unknowns.
+    fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
     /// True when the Jacobian is symmetric; then only its lower triangle is stored.
     fn symmetric(&self) -> bool;
     /// The Jacobian's sparsity pattern. The same `Arc` is returned while it is unchanged.

@@ -82,6 +82,8 @@ impl CscPattern {
     pub fn matvec(&self, values: &[Real], x: &[Real], y: &mut [Real], lower_symmetric: bool) {
         y.iter_mut().for_each(|v| *v = 0.0);
         for c in 0..self.n {
+            // CSC loop: k indexes rows and values together.
+            #[allow(clippy::needless_range_loop)]
             for k in self.col_ptr[c]..self.col_ptr[c + 1] {
                 let r = self.row_idx[k];
                 let a = values[k];
