@@ -38,12 +38,14 @@ pub fn machine() -> Value {
 /// Builds the release driver, runs `config` with it and writes the record; returns its path
 /// and a one-line summary. The run is a separate process of the release build, so the
 /// numbers are those a user gets (the xtask itself is built with debug assertions).
-/// With `time_limit` (seconds) the run stops in the step under way once it is spent.
+/// With `time_limit` (seconds) the run stops in the step under way once it is spent; with
+/// `resume` (a checkpoint.json) the run goes on from it, and the record names it.
 pub fn bench(
     config: &Path,
     root: &Path,
     command: &str,
     time_limit: Option<f64>,
+    resume: Option<&Path>,
 ) -> Result<(PathBuf, String)> {
     // Validate the config first: a mistake is reported before a build or a run.
     let _cfg: RunConfig = read(config)?;
@@ -72,6 +74,9 @@ pub fn bench(
     if let Some(s) = time_limit {
         run.arg("--time-limit").arg(s.to_string());
     }
+    if let Some(c) = resume {
+        run.arg("--resume").arg(c);
+    }
     let status = run
         .status()
         .with_context(|| format!("running {}", exe.display()))?;
@@ -84,6 +89,38 @@ pub fn bench(
             config.display()
         );
     }
+    let run = Run {
+        config,
+        command,
+        wall_s,
+        time_limit,
+        resume,
+    };
+    let (record, line) = record(&run, &out)?;
+    let path = root.join("target/bench").join(format!("{name}.json"));
+    grainpress_io::write_json(&path, &record)?;
+    Ok((path, format!("{name}: {line}")))
+}
+
+/// How a recorded run was made.
+pub struct Run<'a> {
+    /// Its config file.
+    pub config: &'a Path,
+    /// The command line that made it.
+    pub command: &'a str,
+    /// Wall time of the run process, seconds.
+    pub wall_s: f64,
+    /// Its time limit, seconds.
+    pub time_limit: Option<f64>,
+    /// The checkpoint it went on from.
+    pub resume: Option<&'a Path>,
+}
+
+/// The benchmark record of the run whose outputs are in `out` (summary.json, steps.csv), and
+/// its one-line summary. A resumed run's steps.csv also holds the steps of the run that wrote
+/// the checkpoint (with their own times); the record counts the steps this run made apart
+/// (`resumed_from`, `steps_in_run`, `newton_iters_in_run`, `relax_iters_in_run`).
+pub fn record(run: &Run<'_>, out: &Path) -> Result<(Value, String)> {
     let summary: Value = serde_json::from_str(
         &std::fs::read_to_string(out.join("summary.json")).context("summary.json")?,
     )?;
@@ -106,14 +143,44 @@ pub fn bench(
         per_step.push(json!({"step": num("step"), "rho": num("rho"),
             "newton_iters": num("newton_iters"), "relax_iters": num("relax_iters"),
             "substeps": num("substeps"), "wall_s": num("wall_s"),
-            "converged": row.get("converged").and_then(Value::as_str).map(|s| s == "true"),
+            "converged": row.get("converged").and_then(|v| v.as_bool().or(v.as_str().map(|s| s == "true"))),
             "max_imbalance_rel": num("max_imbalance_rel")}));
     }
     let p = &summary["protocol"];
     let t = &summary["timing"];
+    let (wall_s, time_limit) = (run.wall_s, run.time_limit);
+    // The step the checkpoint was written after, and the totals it carried.
+    let resumed = match run.resume {
+        Some(c) => {
+            let ck: Value = serde_json::from_str(
+                &std::fs::read_to_string(c)
+                    .with_context(|| format!("reading the checkpoint {}", c.display()))?,
+            )
+            .with_context(|| format!("parsing the checkpoint {}", c.display()))?;
+            let r = &ck["resume"];
+            let field = |k: &str| {
+                r[k].as_u64().with_context(|| {
+                    format!(
+                        "checkpoint {}: field resume.{k} missing or not a count",
+                        c.display()
+                    )
+                })
+            };
+            Some((
+                c,
+                field("step")?,
+                field("newton_iters_total")?,
+                field("relax_iters_total")?,
+            ))
+        }
+        None => None,
+    };
+    let count = |k: &str| p[k].as_u64().unwrap_or(0);
+    let (from_step, from_newton, from_relax) = resumed.map_or((0, 0, 0), |r| (r.1, r.2, r.3));
+    let steps_in_run = count("steps_done").saturating_sub(from_step);
     let record = json!({
-        "config": config.display().to_string(),
-        "command": command,
+        "config": run.config.display().to_string(),
+        "command": run.command,
         "machine": machine(),
         "build": "release",
         "n_particles": summary["n_particles"],
@@ -128,6 +195,13 @@ pub fn bench(
         "cutbacks": p["cutbacks"],
         "unconverged_steps": p["unconverged_steps"],
         "time_limit_s": time_limit,
+        "resumed_from": resumed.map(|(c, step, ..)| json!({
+            "checkpoint": c.display().to_string(),
+            "step": step,
+        })),
+        "steps_in_run": steps_in_run,
+        "newton_iters_in_run": count("newton_iters_total").saturating_sub(from_newton),
+        "relax_iters_in_run": count("relax_iters_total").saturating_sub(from_relax),
         "stopped": p["stopped"],
         "jamming_onset": summary["jamming_onset"],
         "phases_s": {
@@ -143,10 +217,14 @@ pub fn bench(
         "linear": summary["linear"],
         "per_step": per_step,
     });
-    let path = root.join("target/bench").join(format!("{name}.json"));
-    grainpress_io::write_json(&path, &record)?;
+    let resumed_note = resumed.map_or_else(String::new, |r| {
+        format!(
+            " (resumed after step {}: {steps_in_run} steps in this run)",
+            r.1
+        )
+    });
     let line = format!(
-        "{name}: {} spheres, {} of {} steps to rho {rho_max:.4} ({} accepted without converging), {wall_s:.1} s, {} Newton iterations, {} relaxation iterations, {} cut-backs, peak RSS {:.0} MiB",
+        "{} spheres, {} of {} steps to rho {rho_max:.4}{resumed_note} ({} accepted without converging), {wall_s:.1} s, {} Newton iterations, {} relaxation iterations, {} cut-backs, peak RSS {:.0} MiB",
         summary["n_particles"],
         p["steps_done"],
         p["steps"],
@@ -156,5 +234,108 @@ pub fn bench(
         p["cutbacks"],
         summary["peak_rss_bytes"].as_f64().unwrap_or(0.0) / (1024.0 * 1024.0)
     );
-    Ok((path, line))
+    Ok((record, line))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The outputs of a run that went on from a checkpoint written after step 2 and made
+    /// steps 3 and 4, step 3 accepted without converging.
+    fn resumed_outputs(dir: &Path) -> PathBuf {
+        let timing = json!({"total_s": 9.0, "packing_s": 0.1, "neighbour_s": 1.0,
+            "relax_s": 5.0, "evaluate_s": 0.5, "line_search_s": 0.2, "factor_s": 2.0,
+            "solve_s": 0.1, "output_s": 0.1});
+        let summary = json!({
+            "n_particles": 50, "law": "hertz", "peak_rss_bytes": 1048576,
+            "jamming_onset": {"step": 2, "rho": 0.61},
+            "protocol": {"steps_done": 4, "steps": 10, "newton_iters_total": 9,
+                "relax_iters_total": 700, "cutbacks": 1, "unconverged_steps": [3],
+                "stopped": null},
+            "timing": timing, "linear": {"numeric": 9},
+        });
+        std::fs::write(dir.join("summary.json"), summary.to_string()).unwrap();
+        std::fs::write(
+            dir.join("steps.csv"),
+            "step,rho,newton_iters,relax_iters,substeps,wall_s,converged,max_imbalance_rel\n\
+             1,0.60,0,100,1,0.5,true,1e-9\n\
+             2,0.61,2,200,1,0.7,true,1e-9\n\
+             3,0.63,4,300,1,1.5,false,0.02\n\
+             4,0.62,3,100,2,1.1,true,3e-9\n",
+        )
+        .unwrap();
+        let ck = dir.join("checkpoint.json");
+        let resume = json!({"resume": {"step": 2, "h0": 1e-3, "newton_iters_total": 2,
+            "relax_iters_total": 300, "cutbacks": 0, "unconverged_steps": []}});
+        std::fs::write(&ck, resume.to_string()).unwrap();
+        ck
+    }
+
+    #[test]
+    fn a_resumed_run_is_recorded_with_its_checkpoint_and_its_own_steps() {
+        let dir = tempfile::tempdir().unwrap();
+        let ck = resumed_outputs(dir.path());
+        let run = Run {
+            config: Path::new("configs/x.toml"),
+            command: "cargo xtask bench reference configs/x.toml --resume ck.json",
+            wall_s: 4.2,
+            time_limit: Some(60.0),
+            resume: Some(&ck),
+        };
+        let (r, line) = record(&run, dir.path()).unwrap();
+        assert_eq!(r["resumed_from"]["step"], 2);
+        assert_eq!(r["resumed_from"]["checkpoint"], ck.display().to_string());
+        assert_eq!(r["steps"], 4);
+        assert_eq!(r["steps_in_run"], 2);
+        assert_eq!(r["newton_iters_in_run"], 7);
+        assert_eq!(r["relax_iters_in_run"], 400);
+        assert_eq!(r["rho_max"], 0.63);
+        assert_eq!(r["wall_s"], 4.2);
+        assert_eq!(r["time_limit_s"], 60.0);
+        assert_eq!(r["unconverged_steps"], json!([3]));
+        assert_eq!(r["per_step"].as_array().unwrap().len(), 4);
+        assert_eq!(r["per_step"][2]["converged"], false);
+        assert_eq!(r["per_step"][3]["substeps"], 2.0);
+        assert_eq!(r["phases_s"]["factorisation"], 2.0);
+        assert!(
+            line.contains("4 of 10 steps to rho 0.6300 (resumed after step 2: 2 steps in this run) (1 accepted"),
+            "{line}"
+        );
+    }
+
+    #[test]
+    fn a_fresh_run_counts_all_its_steps_as_its_own() {
+        let dir = tempfile::tempdir().unwrap();
+        resumed_outputs(dir.path());
+        let run = Run {
+            config: Path::new("configs/x.toml"),
+            command: "cargo xtask bench configs/x.toml",
+            wall_s: 9.0,
+            time_limit: None,
+            resume: None,
+        };
+        let (r, line) = record(&run, dir.path()).unwrap();
+        assert_eq!(r["resumed_from"], Value::Null);
+        assert_eq!(r["steps_in_run"], 4);
+        assert_eq!(r["newton_iters_in_run"], 9);
+        assert!(!line.contains("resumed"), "{line}");
+    }
+
+    #[test]
+    fn a_checkpoint_without_its_resume_record_is_an_error_naming_file_and_field() {
+        let dir = tempfile::tempdir().unwrap();
+        let ck = resumed_outputs(dir.path());
+        std::fs::write(&ck, r#"{"resume": {"step": 2}}"#).unwrap();
+        let run = Run {
+            config: Path::new("configs/x.toml"),
+            command: "",
+            wall_s: 1.0,
+            time_limit: None,
+            resume: Some(&ck),
+        };
+        let e = format!("{:#}", record(&run, dir.path()).unwrap_err());
+        assert!(e.contains("checkpoint.json"), "{e}");
+        assert!(e.contains("resume.newton_iters_total"), "{e}");
+    }
 }

@@ -15,11 +15,12 @@ const USAGE: &str = "usage:
       plate datasets of DIR (default validation/data) against every registered law, the Hertz
       closed forms, and the die-compaction error-vs-time study; outputs in DIR (default
       target/validate)
-  cargo xtask bench [reference] <config.toml> [--time-limit SECONDS]
+  cargo xtask bench [reference] <config.toml> [--time-limit SECONDS] [--resume CHECKPOINT]
       one whole die-compaction run of the config (release build), recorded with the machine and
       the command in target/bench/<config-name>.json (wall time, peak memory, steps, Newton
       iterations per step, cut-backs, seconds per phase); with a time limit the run stops in
-      the step under way once it is spent and the record says how far it got
+      the step under way once it is spent and the record says how far it got; with a
+      checkpoint the run goes on from it and the record counts this run's steps apart
   cargo xtask plot <out-dir> <label>=<run-dir or steps.csv>... [--at 0.6,0.7,0.8,0.9,1.0]
       Z, punch and die-wall pressure against relative density for the runs, as z.svg,
       punch.svg and die_wall.svg in out-dir, and a Markdown table at the densities (printed and
@@ -234,9 +235,14 @@ fn run() -> Result<()> {
         Some("bench") => {
             let mut rest = Vec::new();
             let mut time_limit = None;
+            let mut resume = None;
             let mut it = args[1..].iter().filter(|a| *a != "reference");
             while let Some(a) = it.next() {
-                if a == "--time-limit" {
+                if a == "--resume" {
+                    resume = Some(PathBuf::from(
+                        it.next().context("--resume needs a checkpoint.json")?,
+                    ));
+                } else if a == "--time-limit" {
                     let v = it
                         .next()
                         .context("--time-limit needs a number of seconds")?;
@@ -254,8 +260,13 @@ fn run() -> Result<()> {
                 bail!("bench needs one config file\n{USAGE}");
             };
             let command = format!("cargo xtask {}", args.join(" "));
-            let (path, line) =
-                xtask::bench::bench(Path::new(config), &workspace_root(), &command, time_limit)?;
+            let (path, line) = xtask::bench::bench(
+                Path::new(config),
+                &workspace_root(),
+                &command,
+                time_limit,
+                resume.as_deref(),
+            )?;
             println!("{line}\nwrote {}", path.display());
             Ok(())
         }
