@@ -175,8 +175,8 @@ pub const CHECKPOINT: &str = "checkpoint.json";
 
 /// A run after a converged load step: written to `checkpoint.json` after every step, it is
 /// enough to go on from that step (`grainpress run <config> --resume <checkpoint>`) and to
-/// write the same outputs as a run that never stopped (with the affine predictor: the secant
-/// predictor's last increment is not kept). The solver settings, and the protocol's
+/// write the same outputs as a run that never stopped (a secant run's last increment is in
+/// its resume record). The solver settings, and the protocol's
 /// choices of how a step is solved ([`die::SOLUTION_FIELDS`]), may differ from the run that
 /// wrote it; the law, material and load path may not.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]

@@ -429,6 +429,43 @@ fn a_run_stopped_and_resumed_repeats_the_uninterrupted_run_exactly() {
 }
 
 #[test]
+fn a_secant_run_resumed_predicts_its_next_step_as_the_uninterrupted_one() {
+    // 50 spheres past jamming, predicted by the secant of the last step; stopped in the
+    // jammed branch, where the secant is in use.
+    let cfg_text = GOOD
+        .replace("steps = 5", "steps = 16\npredictor = \"secant\"")
+        .replace("rho_end = 0.55", "rho_end = 0.72");
+    let (o, dir) = run_config_with(&cfg_text, &["--stop-after", "13"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let cfg = dir.path().join("bad.toml");
+    let cfg_s = cfg.to_str().unwrap();
+    let checkpoint = dir.path().join("out").join("checkpoint.json");
+    let ck: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&checkpoint).unwrap()).unwrap();
+    assert_eq!(ck["resume"]["increment"].as_array().map(Vec::len), Some(50));
+
+    let run = |out: &Path, resume: Option<&Path>| {
+        let mut args = vec!["run", cfg_s, "--out", out.to_str().unwrap(), "--quiet"];
+        if let Some(c) = resume {
+            args.extend(["--resume", c.to_str().unwrap()]);
+        }
+        let o = grainpress(&args);
+        assert!(o.status.success(), "{}", stderr(&o));
+        steps_without_time(&out.join("steps.csv"))
+    };
+    let whole = run(&dir.path().join("whole"), None);
+    assert_eq!(whole.len(), 16);
+    assert_eq!(run(&dir.path().join("resumed"), Some(&checkpoint)), whole);
+    // Without the increment the first resumed step is predicted affinely, and the run
+    // takes other iterations: the increment is what makes the resumed run exact.
+    let mut bare = ck.clone();
+    bare["resume"].as_object_mut().unwrap().remove("increment");
+    let bare_path = dir.path().join("bare.json");
+    std::fs::write(&bare_path, bare.to_string()).unwrap();
+    assert_ne!(run(&dir.path().join("bare"), Some(&bare_path)), whole);
+}
+
+#[test]
 fn accepted_unconverged_steps_are_flagged_and_the_run_goes_on_to_the_jammed_branch() {
     // 50 spheres past jamming on budgets too small for the steps before the onset: Newton
     // 3 iterations, FIRE 300, one cut.

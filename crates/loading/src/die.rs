@@ -295,6 +295,11 @@ pub struct Resume {
     /// Steps up to `step` accepted without converging.
     #[serde(default)]
     pub unconverged_steps: Vec<usize>,
+    /// The secant predictor's input: the last converged increment of the centres per `dh`
+    /// of punch travel (kept only when the protocol predicts with it), so that a resumed
+    /// secant run predicts its next step as the run that never stopped does.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub increment: Option<Vec<Vec3>>,
 }
 
 /// The load steps one call of [`run`] makes: all of them by default.
@@ -346,7 +351,7 @@ where
     }
     let dh = (h0 - h_end) / cfg.steps as Real;
     // Increment of the last converged step, for the secant predictor.
-    let mut last_increment: Option<Vec<Vec3>> = None;
+    let mut last_increment: Option<Vec<Vec3>> = resume.and_then(|r| r.increment.clone());
     // Whether the last equilibrium carried load through the punch (the bed is jammed).
     let mut loaded = is_loaded(system);
     for step in first..=last {
@@ -486,6 +491,10 @@ where
                         relax_iters_total: summary.relax_iters_total,
                         cutbacks: summary.cutbacks,
                         unconverged_steps: summary.unconverged_steps.clone(),
+                        increment: last_increment
+                            .as_ref()
+                            .filter(|_| cfg.predictor == Predictor::Secant)
+                            .cloned(),
                     },
                 };
                 on_step(system, &rec)?;
