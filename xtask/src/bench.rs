@@ -47,8 +47,10 @@ pub fn bench(
     time_limit: Option<f64>,
     resume: Option<&Path>,
 ) -> Result<(PathBuf, String)> {
-    // Validate the config first: a mistake is reported before a build or a run.
+    // Validate the config and the checkpoint first: a mistake is reported before a build
+    // or a run.
     let _cfg: RunConfig = read(config)?;
+    let resumed = resume.map(Resumed::read).transpose()?;
     let name = config
         .file_stem()
         .map(|s| s.to_string_lossy().into_owned())
@@ -94,7 +96,7 @@ pub fn bench(
         command,
         wall_s,
         time_limit,
-        resume,
+        resume: resumed,
     };
     let (record, line) = record(&run, &out)?;
     let path = root.join("target/bench").join(format!("{name}.json"));
@@ -113,7 +115,45 @@ pub struct Run<'a> {
     /// Its time limit, seconds.
     pub time_limit: Option<f64>,
     /// The checkpoint it went on from.
-    pub resume: Option<&'a Path>,
+    pub resume: Option<Resumed<'a>>,
+}
+
+/// Where a resumed run started: its checkpoint, the step written into it and the totals it
+/// carried.
+#[derive(Clone, Copy, Debug)]
+pub struct Resumed<'a> {
+    /// The checkpoint file.
+    pub checkpoint: &'a Path,
+    /// The last step of the run that wrote it.
+    pub step: u64,
+    /// Newton iterations up to that step.
+    pub newton_iters: u64,
+    /// Relaxation iterations up to that step.
+    pub relax_iters: u64,
+}
+
+impl<'a> Resumed<'a> {
+    /// Reads the resume record of `checkpoint`. Read before the run, since a run writing its
+    /// outputs where the checkpoint is would replace it.
+    pub fn read(checkpoint: &'a Path) -> Result<Self> {
+        let c = checkpoint.display();
+        let ck: Value = serde_json::from_str(
+            &std::fs::read_to_string(checkpoint)
+                .with_context(|| format!("reading the checkpoint {c}"))?,
+        )
+        .with_context(|| format!("parsing the checkpoint {c}"))?;
+        let r = &ck["resume"];
+        let field = |k: &str| {
+            r[k].as_u64()
+                .with_context(|| format!("checkpoint {c}: field resume.{k} missing or not a count"))
+        };
+        Ok(Self {
+            checkpoint,
+            step: field("step")?,
+            newton_iters: field("newton_iters_total")?,
+            relax_iters: field("relax_iters_total")?,
+        })
+    }
 }
 
 /// The benchmark record of the run whose outputs are in `out` (summary.json, steps.csv), and
@@ -149,32 +189,10 @@ pub fn record(run: &Run<'_>, out: &Path) -> Result<(Value, String)> {
     let p = &summary["protocol"];
     let t = &summary["timing"];
     let (wall_s, time_limit) = (run.wall_s, run.time_limit);
-    // The step the checkpoint was written after, and the totals it carried.
-    let resumed = match run.resume {
-        Some(c) => {
-            let ck: Value = serde_json::from_str(
-                &std::fs::read_to_string(c)
-                    .with_context(|| format!("reading the checkpoint {}", c.display()))?,
-            )
-            .with_context(|| format!("parsing the checkpoint {}", c.display()))?;
-            let r = &ck["resume"];
-            let field = |k: &str| {
-                r[k].as_u64().with_context(|| {
-                    format!(
-                        "checkpoint {}: field resume.{k} missing or not a count",
-                        c.display()
-                    )
-                })
-            };
-            Some((
-                c,
-                field("step")?,
-                field("newton_iters_total")?,
-                field("relax_iters_total")?,
-            ))
-        }
-        None => None,
-    };
+    let resumed = run
+        .resume
+        .as_ref()
+        .map(|r| (r.checkpoint, r.step, r.newton_iters, r.relax_iters));
     let count = |k: &str| p[k].as_u64().unwrap_or(0);
     let (from_step, from_newton, from_relax) = resumed.map_or((0, 0, 0), |r| (r.1, r.2, r.3));
     let steps_in_run = count("steps_done").saturating_sub(from_step);
@@ -281,7 +299,7 @@ mod tests {
             command: "cargo xtask bench reference configs/x.toml --resume ck.json",
             wall_s: 4.2,
             time_limit: Some(60.0),
-            resume: Some(&ck),
+            resume: Some(Resumed::read(&ck).unwrap()),
         };
         let (r, line) = record(&run, dir.path()).unwrap();
         assert_eq!(r["resumed_from"]["step"], 2);
@@ -327,14 +345,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let ck = resumed_outputs(dir.path());
         std::fs::write(&ck, r#"{"resume": {"step": 2}}"#).unwrap();
-        let run = Run {
-            config: Path::new("configs/x.toml"),
-            command: "",
-            wall_s: 1.0,
-            time_limit: None,
-            resume: Some(&ck),
-        };
-        let e = format!("{:#}", record(&run, dir.path()).unwrap_err());
+        let e = format!("{:#}", Resumed::read(&ck).unwrap_err());
         assert!(e.contains("checkpoint.json"), "{e}");
         assert!(e.contains("resume.newton_iters_total"), "{e}");
     }
