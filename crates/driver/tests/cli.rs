@@ -55,6 +55,28 @@ fn run_config_with(text: &str, extra: &[&str]) -> (Output, tempfile::TempDir) {
     (o, dir)
 }
 
+/// The 50-sphere bed of [`GOOD`] compacted past jamming (16 steps to rho 0.72: floppy steps,
+/// the onset and jammed steps), with the lines `protocol` added to its `[protocol.die]`.
+fn past_jamming(protocol: &str) -> String {
+    GOOD.replace("steps = 5", &format!("steps = 16{protocol}"))
+        .replace("rho_end = 0.55", "rho_end = 0.72")
+}
+
+/// `grainpress run <cfg> --out <out> --quiet`, going on from `resume` if given.
+fn run_into(cfg: &Path, out: &Path, resume: Option<&Path>) -> Output {
+    let mut args = vec![
+        "run",
+        cfg.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--quiet",
+    ];
+    if let Some(c) = resume {
+        args.extend(["--resume", c.to_str().unwrap()]);
+    }
+    grainpress(&args)
+}
+
 fn assert_clean_failure(o: &Output, dir: &Path, needles: &[&str]) {
     let e = stderr(o);
     assert_eq!(o.status.code(), Some(2), "{e}");
@@ -321,9 +343,7 @@ fn steps_without_time(path: &Path) -> Vec<Vec<String>> {
 #[test]
 fn a_run_stopped_and_resumed_repeats_the_uninterrupted_run_exactly() {
     // 50 spheres compacted past jamming: floppy steps, the onset and jammed steps.
-    let cfg_text = GOOD
-        .replace("steps = 5", "steps = 16")
-        .replace("rho_end = 0.55", "rho_end = 0.72");
+    let cfg_text = past_jamming("");
     let (o, dir) = run_config_with(&cfg_text, &["--stop-after", "9"]);
     assert!(o.status.success(), "{}", stderr(&o));
     let cfg = dir.path().join("bad.toml");
@@ -344,17 +364,9 @@ fn a_run_stopped_and_resumed_repeats_the_uninterrupted_run_exactly() {
     let resumed = dir.path().join("resumed");
     let checkpoint = first.join("checkpoint.json");
     let cfg_s = cfg.to_str().unwrap();
-    let o = grainpress(&["run", cfg_s, "--out", whole.to_str().unwrap(), "--quiet"]);
+    let o = run_into(&cfg, &whole, None);
     assert!(o.status.success(), "{}", stderr(&o));
-    let o = grainpress(&[
-        "run",
-        cfg_s,
-        "--out",
-        resumed.to_str().unwrap(),
-        "--quiet",
-        "--resume",
-        checkpoint.to_str().unwrap(),
-    ]);
+    let o = run_into(&cfg, &resumed, Some(&checkpoint));
     assert!(o.status.success(), "{}", stderr(&o));
     let rows = steps_without_time(&whole.join("steps.csv"));
     assert_eq!(rows.len(), 16);
@@ -432,24 +444,17 @@ fn a_run_stopped_and_resumed_repeats_the_uninterrupted_run_exactly() {
 fn a_secant_run_resumed_predicts_its_next_step_as_the_uninterrupted_one() {
     // 50 spheres past jamming, predicted by the secant of the last step; stopped in the
     // jammed branch, where the secant is in use.
-    let cfg_text = GOOD
-        .replace("steps = 5", "steps = 16\npredictor = \"secant\"")
-        .replace("rho_end = 0.55", "rho_end = 0.72");
+    let cfg_text = past_jamming("\npredictor = \"secant\"");
     let (o, dir) = run_config_with(&cfg_text, &["--stop-after", "13"]);
     assert!(o.status.success(), "{}", stderr(&o));
     let cfg = dir.path().join("bad.toml");
-    let cfg_s = cfg.to_str().unwrap();
     let checkpoint = dir.path().join("out").join("checkpoint.json");
     let ck: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&checkpoint).unwrap()).unwrap();
     assert_eq!(ck["resume"]["increment"].as_array().map(Vec::len), Some(50));
 
     let run = |out: &Path, resume: Option<&Path>| {
-        let mut args = vec!["run", cfg_s, "--out", out.to_str().unwrap(), "--quiet"];
-        if let Some(c) = resume {
-            args.extend(["--resume", c.to_str().unwrap()]);
-        }
-        let o = grainpress(&args);
+        let o = run_into(&cfg, out, resume);
         assert!(o.status.success(), "{}", stderr(&o));
         steps_without_time(&out.join("steps.csv"))
     };
@@ -469,9 +474,7 @@ fn a_secant_run_resumed_predicts_its_next_step_as_the_uninterrupted_one() {
 fn accepted_unconverged_steps_are_flagged_and_the_run_goes_on_to_the_jammed_branch() {
     // 50 spheres past jamming on budgets too small for the steps before the onset: Newton
     // 3 iterations, FIRE 300, one cut.
-    let starved = GOOD
-        .replace("steps = 5", "steps = 16\nmax_cuts = 1")
-        .replace("rho_end = 0.55", "rho_end = 0.72")
+    let starved = past_jamming("\nmax_cuts = 1")
         + "\n[solver]\nmax_iterations = 3\n\n[solver.relax]\nmax_iterations = 300\n";
     let (o, dir) = run_config(&starved);
     assert_eq!(o.status.code(), Some(3), "{}", stderr(&o));
@@ -552,15 +555,11 @@ fn accepted_unconverged_steps_are_flagged_and_the_run_goes_on_to_the_jammed_bran
     // The strict run's checkpoint takes the accepting protocol (the load path is the same)
     // and the resumed run repeats the whole one.
     let resumed = dir.path().join("resumed");
-    let o = grainpress(&[
-        "run",
-        cfg.to_str().unwrap(),
-        "--out",
-        resumed.to_str().unwrap(),
-        "--quiet",
-        "--resume",
-        dir.path().join("out/checkpoint.json").to_str().unwrap(),
-    ]);
+    let o = run_into(
+        &cfg,
+        &resumed,
+        Some(&dir.path().join("out/checkpoint.json")),
+    );
     assert!(o.status.success(), "{}", stderr(&o));
     assert_eq!(steps_without_time(&resumed.join("steps.csv")), rows);
     assert_eq!(
