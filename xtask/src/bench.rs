@@ -189,12 +189,10 @@ pub fn record(run: &Run<'_>, out: &Path) -> Result<(Value, String)> {
     let p = &summary["protocol"];
     let t = &summary["timing"];
     let (wall_s, time_limit) = (run.wall_s, run.time_limit);
-    let resumed = run
-        .resume
-        .as_ref()
-        .map(|r| (r.checkpoint, r.step, r.newton_iters, r.relax_iters));
+    let resumed = run.resume.as_ref();
     let count = |k: &str| p[k].as_u64().unwrap_or(0);
-    let (from_step, from_newton, from_relax) = resumed.map_or((0, 0, 0), |r| (r.1, r.2, r.3));
+    let (from_step, from_newton, from_relax) =
+        resumed.map_or((0, 0, 0), |r| (r.step, r.newton_iters, r.relax_iters));
     let steps_in_run = count("steps_done").saturating_sub(from_step);
     let record = json!({
         "config": run.config.display().to_string(),
@@ -213,9 +211,9 @@ pub fn record(run: &Run<'_>, out: &Path) -> Result<(Value, String)> {
         "cutbacks": p["cutbacks"],
         "unconverged_steps": p["unconverged_steps"],
         "time_limit_s": time_limit,
-        "resumed_from": resumed.map(|(c, step, ..)| json!({
-            "checkpoint": c.display().to_string(),
-            "step": step,
+        "resumed_from": resumed.map(|r| json!({
+            "checkpoint": r.checkpoint.display().to_string(),
+            "step": r.step,
         })),
         "steps_in_run": steps_in_run,
         "newton_iters_in_run": count("newton_iters_total").saturating_sub(from_newton),
@@ -238,7 +236,7 @@ pub fn record(run: &Run<'_>, out: &Path) -> Result<(Value, String)> {
     let resumed_note = resumed.map_or_else(String::new, |r| {
         format!(
             " (resumed after step {}: {steps_in_run} steps in this run)",
-            r.1
+            r.step
         )
     });
     let line = format!(
