@@ -204,6 +204,52 @@ fn conjugate_gradients_reach_the_equilibrium_of_cholesky() {
     assert!(compared >= 4);
 }
 
+/// Newton with the Cholesky factor reused across its iterations as a CG preconditioner
+/// (forced on a small bed, where `auto` factorises every time) reaches the equilibrium of
+/// Newton with a factorisation per iteration, with fewer factorisations.
+#[test]
+fn a_reused_cholesky_factor_reaches_the_equilibrium_of_one_factorisation_per_iteration() {
+    let (_, bed) = jammed_bed();
+    let direct = continue_from(bed.path(), "[law.hertz]", 0.35, 5, 0.75);
+    let reused = continue_from(
+        bed.path(),
+        "[law.hertz]\n[solver.reuse]\nmin_unknowns = 0",
+        0.35,
+        5,
+        0.75,
+    );
+    assert_eq!(direct.linear.reused, 0);
+    assert!(
+        reused.linear.reused > 0 && reused.linear.iterations > 0,
+        "{:?}",
+        reused.linear
+    );
+    assert!(
+        reused.linear_solver.contains("reused"),
+        "{}",
+        reused.linear_solver
+    );
+    assert!(
+        reused.linear.numeric < direct.linear.numeric,
+        "{} against {} factorisations",
+        reused.linear.numeric,
+        direct.linear.numeric
+    );
+    assert_eq!(direct.rows.len(), reused.rows.len());
+    let mut compared = 0;
+    for (x, y) in direct.rows.iter().zip(&reused.rows) {
+        assert!(y.converged, "step {}", y.step);
+        assert_eq!(x.n_contacts_pp, y.n_contacts_pp, "step {}", x.step);
+        if x.punch_force_n > LOADED_N {
+            assert!(y.max_imbalance_rel <= 1e-8, "step {}", y.step);
+            let d = (x.punch_force_n - y.punch_force_n).abs() / x.punch_force_n;
+            assert!(d < 1e-7, "step {}: relative difference {d}", x.step);
+            compared += 1;
+        }
+    }
+    assert!(compared >= 4);
+}
+
 /// A law pushed past its solution (the nonlocal terms scaled up fourfold, nu = 0.45) stops
 /// the run with a divergence, keeps the last converged state and writes no non-finite value.
 #[test]

@@ -21,6 +21,7 @@ use grainpress_model::{RelaxConfig, SystemConfig, Tangent, Tolerance};
 use grainpress_packing::DepositionConfig;
 use grainpress_solver::{
     Backtracking, BlockJacobiCg, CgConfig, Damping, LinearSolvers, Newton, NewtonConfig, Pruned,
+    ReuseConfig, ReusedCholesky,
 };
 use serde::{Deserialize, Serialize};
 
@@ -77,9 +78,14 @@ pub enum Protocol {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum LinearKind {
-    /// Cholesky for symmetric systems, LU otherwise.
+    /// Cholesky for symmetric systems, LU otherwise. From `[solver.reuse] min_unknowns`
+    /// (default 30,000: 10,000 spheres) on, the Cholesky factor is kept across the Newton
+    /// iterations of a load step on the same closed contacts as the preconditioner of
+    /// conjugate gradients, and the matrix factorised again only when they change.
     #[default]
     Auto,
+    /// Cholesky factorised at every Newton iteration for symmetric systems, LU otherwise.
+    Cholesky,
     /// Sparse LU for the unsymmetric systems of laws that couple per particle (what `auto`
     /// uses for them too). Symmetric systems are stored as one triangle and always go to
     /// Cholesky, so a pairwise law rejects this.
@@ -108,6 +114,8 @@ pub struct SolverSection {
     pub linear: LinearKind,
     /// Settings of `linear = "cg"`.
     pub cg: CgConfig,
+    /// When and how `linear = "auto"` reuses a Cholesky factor.
+    pub reuse: ReuseConfig,
     /// Jacobian Newton factorises: "auto" (exact, convex fallback), "material" or "exact".
     pub tangent: Tangent,
     /// Error (in tolerances) above which Newton iterates on the convex approximation of the
@@ -130,6 +138,7 @@ impl Default for SolverSection {
             line_search: Backtracking::default(),
             linear: LinearKind::Auto,
             cg: CgConfig::default(),
+            reuse: ReuseConfig::default(),
             tangent: s.tangent,
             convex_above: None,
             relax: s.relax,
@@ -151,7 +160,11 @@ impl SolverSection {
     /// The linear solvers `linear` names.
     pub fn linear_solvers(&self) -> LinearSolvers {
         match self.linear {
-            LinearKind::Auto | LinearKind::Lu => LinearSolvers::default(),
+            LinearKind::Cholesky | LinearKind::Lu => LinearSolvers::default(),
+            LinearKind::Auto => LinearSolvers {
+                symmetric: Box::new(Pruned::new(ReusedCholesky::new(self.reuse))),
+                ..Default::default()
+            },
             LinearKind::Cg => LinearSolvers {
                 symmetric: Box::new(Pruned::new(BlockJacobiCg::new(self.cg))),
                 ..Default::default()
@@ -184,6 +197,8 @@ impl SolverSection {
         at_least_one("solver.max_iterations", self.max_iterations)?;
         positive("solver.cg.tolerance", self.cg.tolerance)?;
         at_least_one("solver.cg.max_iterations", self.cg.max_iterations)?;
+        positive("solver.reuse.tolerance", self.reuse.tolerance)?;
+        at_least_one("solver.reuse.max_iterations", self.reuse.max_iterations)?;
         let r = self.relax;
         positive("solver.relax.min_reduction", r.min_reduction)?;
         non_negative("solver.relax.handover", r.handover)?;

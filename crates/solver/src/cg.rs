@@ -53,7 +53,7 @@ pub struct BlockJacobiCg {
     inverse_blocks: Vec<Mat3>,
     counters: LinearCounters,
     /// Work vectors of `solve`.
-    work: [Vec<Real>; 5],
+    work: PcgWork,
 }
 
 const BLOCK: usize = 3;
@@ -66,16 +66,91 @@ impl BlockJacobiCg {
             ..Default::default()
         }
     }
+}
 
-    /// z = M^-1 r.
-    fn precondition(&self, r: &[Real], z: &mut [Real]) {
-        for (b, inv) in self.inverse_blocks.iter().enumerate() {
-            let lo = BLOCK * b;
-            let hi = (lo + BLOCK).min(r.len());
-            for i in lo..hi {
-                z[i] = (lo..hi).map(|j| inv[(i - lo, j - lo)] * r[j]).sum();
-            }
+/// z = M^-1 r for the block-Jacobi preconditioner with these inverse blocks.
+fn precondition(inverse_blocks: &[Mat3], r: &[Real], z: &mut [Real]) {
+    for (b, inv) in inverse_blocks.iter().enumerate() {
+        let lo = BLOCK * b;
+        let hi = (lo + BLOCK).min(r.len());
+        for i in lo..hi {
+            z[i] = (lo..hi).map(|j| inv[(i - lo, j - lo)] * r[j]).sum();
         }
+    }
+}
+
+/// Work vectors of [`pcg`], kept between solves.
+pub(crate) type PcgWork = [Vec<Real>; 5];
+
+/// What one run of [`pcg`] did.
+#[derive(Clone, Debug, PartialEq)]
+pub(crate) struct PcgRun {
+    /// Err(NotPositiveDefinite) when a search direction had no positive curvature (then
+    /// `rhs` is left as it was).
+    pub result: Result<(), LinearError>,
+    /// Iterations made.
+    pub iterations: usize,
+    /// Whether the residual reached the tolerance.
+    pub converged: bool,
+}
+
+/// Preconditioned conjugate gradients on the symmetric matrix `values` (lower triangle of
+/// `pattern`) from x = 0, until |b - A x| <= tolerance |b| or `max_iterations`;
+/// `precondition(r, z)` sets z = M^-1 r. On success `rhs` becomes the iterate.
+pub(crate) fn pcg(
+    pattern: &CscPattern,
+    values: &[Real],
+    rhs: &mut [Real],
+    work: &mut PcgWork,
+    config: CgConfig,
+    mut precondition: impl FnMut(&[Real], &mut [Real]),
+) -> PcgRun {
+    let n = pattern.n();
+    let [x, r, z, p, ap] = work;
+    for v in [&mut *x, &mut *r, &mut *z, &mut *p, &mut *ap] {
+        v.clear();
+        v.resize(n, 0.0);
+    }
+    r.copy_from_slice(rhs);
+    let target = config.tolerance * dot(r, r).sqrt();
+    precondition(r, z);
+    p.copy_from_slice(z);
+    let mut rz = dot(r, z);
+    let mut result = Ok(());
+    let mut converged = dot(r, r).sqrt() <= target;
+    let mut it = 0;
+    while !converged && it < config.max_iterations {
+        it += 1;
+        pattern.matvec(values, p, ap, true);
+        let curvature = dot(p, ap);
+        if curvature.is_nan() || curvature <= 0.0 {
+            result = Err(LinearError::NotPositiveDefinite);
+            break;
+        }
+        let alpha = rz / curvature;
+        for i in 0..n {
+            x[i] += alpha * p[i];
+            r[i] -= alpha * ap[i];
+        }
+        converged = dot(r, r).sqrt() <= target;
+        if converged {
+            break;
+        }
+        precondition(r, z);
+        let rz_new = dot(r, z);
+        let beta = rz_new / rz;
+        rz = rz_new;
+        for i in 0..n {
+            p[i] = z[i] + beta * p[i];
+        }
+    }
+    if result.is_ok() {
+        rhs.copy_from_slice(x);
+    }
+    PcgRun {
+        result,
+        iterations: it,
+        converged,
     }
 }
 
@@ -154,59 +229,27 @@ impl LinearSolver for BlockJacobiCg {
             .pattern
             .clone()
             .ok_or(LinearError::Usage("solve before analyze"))?;
-        let n = pattern.n();
-        if rhs.len() != n || self.values.len() != pattern.nnz() {
+        if rhs.len() != pattern.n() || self.values.len() != pattern.nnz() {
             return Err(LinearError::Usage("solve before factor, or sizes disagree"));
         }
         self.counters.solves += 1;
-        let [mut x, mut r, mut z, mut p, mut ap] = std::mem::take(&mut self.work);
-        for v in [&mut x, &mut r, &mut z, &mut p, &mut ap] {
-            v.clear();
-            v.resize(n, 0.0);
+        let mut work = std::mem::take(&mut self.work);
+        let blocks = &self.inverse_blocks;
+        let run = pcg(
+            &pattern,
+            &self.values,
+            rhs,
+            &mut work,
+            self.config,
+            |r, z| precondition(blocks, r, z),
+        );
+        self.work = work;
+        self.counters.iterations += run.iterations as u64;
+        if run.result.is_ok() && !run.converged {
+            self.counters.unconverged += 1;
         }
-        r.copy_from_slice(rhs);
-        let target = self.config.tolerance * dot(&r, &r).sqrt();
-        self.precondition(&r, &mut z);
-        p.copy_from_slice(&z);
-        let mut rz = dot(&r, &z);
-        let mut result = Ok(());
-        let mut converged = dot(&r, &r).sqrt() <= target;
-        let mut it = 0;
-        while !converged && it < self.config.max_iterations {
-            it += 1;
-            pattern.matvec(&self.values, &p, &mut ap, true);
-            let curvature = dot(&p, &ap);
-            if curvature.is_nan() || curvature <= 0.0 {
-                result = Err(LinearError::NotPositiveDefinite);
-                break;
-            }
-            let alpha = rz / curvature;
-            for i in 0..n {
-                x[i] += alpha * p[i];
-                r[i] -= alpha * ap[i];
-            }
-            converged = dot(&r, &r).sqrt() <= target;
-            if converged {
-                break;
-            }
-            self.precondition(&r, &mut z);
-            let rz_new = dot(&r, &z);
-            let beta = rz_new / rz;
-            rz = rz_new;
-            for i in 0..n {
-                p[i] = z[i] + beta * p[i];
-            }
-        }
-        self.counters.iterations += it as u64;
-        if result.is_ok() {
-            if !converged {
-                self.counters.unconverged += 1;
-            }
-            rhs.copy_from_slice(&x);
-        }
-        self.work = [x, r, z, p, ap];
         self.counters.solve_s += t.elapsed().as_secs_f64();
-        result
+        run.result
     }
 
     fn counters(&self) -> &LinearCounters {

@@ -2,7 +2,9 @@
 //!
 //! The solver sees residuals and sparse Jacobians, never particles. A [`Problem`] supplies
 //! r(u) and J(u) on a fixed [`CscPattern`]; a [`LinearSolver`] factorises (faer's sparse
-//! Cholesky or LU, or block-Jacobi conjugate gradients; a multigrid solver fits the same trait); [`Newton`]
+//! Cholesky or LU, that Cholesky factor reused across matrices as the preconditioner of
+//! conjugate gradients, or block-Jacobi conjugate gradients; a multigrid solver fits the same
+//! trait); [`Newton`]
 //! iterates with Levenberg-Marquardt damping and a [`LineSearch`], and returns an
 //! [`Outcome`] whatever happens.
 
@@ -12,6 +14,7 @@ pub mod cg;
 pub mod line_search;
 pub mod linear;
 pub mod newton;
+pub mod reuse;
 pub mod sparse;
 
 pub use cg::{BlockJacobiCg, CgConfig};
@@ -20,4 +23,5 @@ pub use linear::{
     FaerCholesky, FaerLu, LinearCounters, LinearError, LinearSolver, LinearSolvers, Pruned,
 };
 pub use newton::{Damping, Evaluation, Newton, NewtonConfig, Outcome, PhaseTimes, Problem, Status};
+pub use reuse::{ReuseConfig, ReusedCholesky};
 pub use sparse::CscPattern;

@@ -55,6 +55,8 @@ pub struct LinearCounters {
     pub iterations: u64,
     /// Solves of an iterative solver that stopped at their iteration budget.
     pub unconverged: u64,
+    /// Solves preconditioned by the factor of an earlier matrix ([`crate::ReusedCholesky`]).
+    pub reused: u64,
 }
 
 impl LinearCounters {
@@ -69,6 +71,7 @@ impl LinearCounters {
         self.solve_s += other.solve_s;
         self.iterations += other.iterations;
         self.unconverged += other.unconverged;
+        self.reused += other.reused;
     }
 }
 

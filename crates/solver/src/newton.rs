@@ -15,7 +15,7 @@ use grainpress_core::Real;
 use serde::{Deserialize, Serialize};
 
 use crate::line_search::{Backtracking, LineSearch, Trial};
-use crate::linear::LinearSolver;
+use crate::linear::{LinearError, LinearSolver};
 use crate::sparse::CscPattern;
 
 /// What a problem reports about one evaluation.
@@ -370,7 +370,16 @@ impl<L: LineSearch> Newton<L> {
                 let t = Instant::now();
                 let factored = linear.factor(&a);
                 times.factor_s += t.elapsed().as_secs_f64();
-                if factored.is_err() {
+                // A solver that factorises late (reusing an earlier factor) may only find
+                // in `solve` that the matrix is not positive definite: the same case.
+                let mut solved = Ok(());
+                if factored.is_ok() {
+                    let t = Instant::now();
+                    du.iter_mut().zip(&r).for_each(|(d, ri)| *d = -ri);
+                    solved = linear.solve(&mut du);
+                    times.solve_s += t.elapsed().as_secs_f64();
+                }
+                if factored.is_err() || solved == Err(LinearError::NotPositiveDefinite) {
                     out.failed_factorizations += 1;
                     if !convexified && problem.convexify(u, &mut jac) {
                         convexified = true;
@@ -384,10 +393,6 @@ impl<L: LineSearch> Newton<L> {
                     }
                     continue;
                 }
-                let t = Instant::now();
-                du.iter_mut().zip(&r).for_each(|(d, ri)| *d = -ri);
-                let solved = linear.solve(&mut du);
-                times.solve_s += t.elapsed().as_secs_f64();
                 if solved.is_err() || du.iter().any(|x| !x.is_finite()) {
                     lambda *= cfg.damping.increase;
                     if lambda > cfg.damping.max {
