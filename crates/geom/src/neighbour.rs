@@ -6,10 +6,12 @@
 //! a binned-SAH build, then a self-traversal of the tree (`traverse_bvtt_single_tree`), whose
 //! candidate pairs are filtered by the exact sphere distance. The tree is rebuilt from scratch
 //! on every call (about as fast as a refit for a bed that moved, and always of full quality);
-//! the leaf and pair buffers are reused between calls. A 40,000-sphere bed takes a few
-//! milliseconds in release mode (see `benches/neighbour.rs`), so a hand-rolled grid would not
-//! pay for itself. Sphere-wall pairs are a direct loop over spheres and walls, as there are only
-//! a handful of walls.
+//! the leaf and pair buffers are reused between calls. A random 40,000-sphere bed takes
+//! 48 ms (criterion median, `benches/neighbour.rs`; 2,000 spheres: 1.36 ms). On the jammed
+//! 40,000-sphere die bed, whose FIRE relaxation rebuilds the list every 15 iterations or so,
+//! rebuilds are a fifth of the run (docs/benchmarks/README.md): a uniform cell grid for
+//! near-monodisperse beds is the candidate to measure against this. Sphere-wall pairs are a
+//! direct loop over spheres and walls, as there are only a handful of walls.
 
 use grainpress_core::{Real, Vec3};
 use parry3d_f64::bounding_volume::Aabb;
