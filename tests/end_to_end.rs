@@ -188,20 +188,7 @@ fn conjugate_gradients_reach_the_equilibrium_of_cholesky() {
         "{:?}",
         cg.linear
     );
-    assert_eq!(direct.rows.len(), cg.rows.len());
-    let mut compared = 0;
-    for (x, y) in direct.rows.iter().zip(&cg.rows) {
-        assert!(y.converged, "step {}", y.step);
-        assert_eq!(x.n_contacts_pp, y.n_contacts_pp, "step {}", x.step);
-        assert_eq!(x.z_nonrattler, y.z_nonrattler, "step {}", x.step);
-        if x.punch_force_n > LOADED_N {
-            assert!(y.max_imbalance_rel <= 1e-8, "step {}", y.step);
-            let d = (x.punch_force_n - y.punch_force_n).abs() / x.punch_force_n;
-            assert!(d < 1e-7, "step {}: relative difference {d}", x.step);
-            compared += 1;
-        }
-    }
-    assert!(compared >= 4);
+    assert_same_equilibria(&direct, &cg);
 }
 
 /// Newton with the Cholesky factor reused across its iterations as a CG preconditioner
@@ -235,11 +222,18 @@ fn a_reused_cholesky_factor_reaches_the_equilibrium_of_one_factorisation_per_ite
         reused.linear.numeric,
         direct.linear.numeric
     );
-    assert_eq!(direct.rows.len(), reused.rows.len());
+    assert_same_equilibria(&direct, &reused);
+}
+
+/// Every step of `other` converged to the contacts, Z and punch force (to 1e-7) of the same
+/// step of `direct`, at least four of them loaded.
+fn assert_same_equilibria(direct: &RunResult, other: &RunResult) {
+    assert_eq!(direct.rows.len(), other.rows.len());
     let mut compared = 0;
-    for (x, y) in direct.rows.iter().zip(&reused.rows) {
+    for (x, y) in direct.rows.iter().zip(&other.rows) {
         assert!(y.converged, "step {}", y.step);
         assert_eq!(x.n_contacts_pp, y.n_contacts_pp, "step {}", x.step);
+        assert_eq!(x.z_nonrattler, y.z_nonrattler, "step {}", x.step);
         if x.punch_force_n > LOADED_N {
             assert!(y.max_imbalance_rel <= 1e-8, "step {}", y.step);
             let d = (x.punch_force_n - y.punch_force_n).abs() / x.punch_force_n;
