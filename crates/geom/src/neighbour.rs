@@ -1,17 +1,26 @@
 //! Neighbour search: which spheres are within a margin of each other or of a wall.
 //!
 //! The contact model re-runs this search whenever particles have moved by more than part of
-//! the margin, so it must be cheap for beds of tens of thousands of spheres. Sphere pairs come
-//! from parry3d's bounding-volume hierarchy: one AABB per sphere, grown by half the margin,
-//! a binned-SAH build, then a self-traversal of the tree (`traverse_bvtt_single_tree`), whose
-//! candidate pairs are filtered by the exact sphere distance. The tree is rebuilt from scratch
-//! on every call (about as fast as a refit for a bed that moved, and always of full quality);
-//! the leaf and pair buffers are reused between calls. A random 40,000-sphere bed takes
-//! 48 ms (criterion median, `benches/neighbour.rs`; 2,000 spheres: 1.36 ms). On the jammed
+//! the margin, so it must be cheap for beds of tens of thousands of spheres: on the jammed
 //! 40,000-sphere die bed, whose FIRE relaxation rebuilds the list every 15 iterations or so,
-//! rebuilds are a fifth of the run (docs/benchmarks/README.md): a uniform cell grid for
-//! near-monodisperse beds is the candidate to measure against this. Sphere-wall pairs are a
-//! direct loop over spheres and walls, as there are only a handful of walls.
+//! rebuilds were a fifth of the run (docs/benchmarks/README.md).
+//!
+//! - **Beds of similar sizes** (largest radius at most twice the smallest, every bed of the
+//!   reference study) use a uniform grid of cells one largest reach wide: a counting sort of
+//!   the spheres by cell, then, in cell order, each sphere against the rest of its row of
+//!   cells, the next row and the layer above (a half stencil, each pair once), with the
+//!   distance test written without a branch. Random 40,000-sphere bed: 15-19 ms with the
+//!   second core busy, against 48 ms for the tree (criterion, `benches/neighbour.rs`).
+//! - **Wider size distributions** use parry3d's bounding-volume hierarchy, where a grid's
+//!   cells would hold many small spheres: one AABB per sphere, grown by half the margin, a
+//!   binned-SAH build, then a self-traversal of the tree (`traverse_bvtt_single_tree`), whose
+//!   candidate pairs are filtered by the exact sphere distance. The tree is rebuilt from
+//!   scratch on every call (about as fast as a refit for a bed that moved, and always of full
+//!   quality).
+//!
+//! Both give the same sorted list, so a run does not depend on which was used; the buffers
+//! are reused between calls. Sphere-wall pairs are a direct loop over spheres and walls, as
+//! there are only a handful of walls.
 
 use grainpress_core::{Real, Vec3};
 use parry3d_f64::bounding_volume::Aabb;
@@ -29,6 +38,140 @@ pub struct NeighbourSearch {
     workspace: BvhWorkspace,
     leaves: Vec<Aabb>,
     pairs: Vec<[u32; 2]>,
+    grid: Grid,
+}
+
+/// Largest ratio of the largest to the smallest radius for which sphere pairs come from a
+/// uniform grid rather than the tree: with cells of the largest diameter plus the margin,
+/// a cell then holds at most about eight times as many spheres as a monodisperse bed's.
+const GRID_SIZE_RATIO: Real = 2.0;
+
+/// Buffers of the uniform grid (a counting sort of the spheres by cell).
+#[derive(Default)]
+struct Grid {
+    cell_of: Vec<u32>,
+    start: Vec<u32>,
+    /// The spheres in cell order: centre, radius, index.
+    sorted: Vec<(Vec3, Real, u32)>,
+    /// Pairs in the order found, and offsets by first index.
+    found: Vec<[u32; 2]>,
+    fill: Vec<u32>,
+}
+
+/// Sphere pairs closer than `margin` from a uniform grid of cells at least as wide as the
+/// largest reach (2 rmax + margin), so that a sphere's partners lie in its own cell and the
+/// 26 around it; sorted by (i, j). The cell count is held to about twice the sphere count
+/// (cells grow for a sparse set), so memory stays linear.
+fn grid_pairs(
+    centers: &[Vec3],
+    radii: &[Real],
+    margin: Real,
+    rmax: Real,
+    grid: &mut Grid,
+    pairs: &mut Vec<[u32; 2]>,
+) {
+    let n = centers.len();
+    let (lo, hi) = centers.iter().fold(
+        (
+            Vec3::repeat(Real::INFINITY),
+            Vec3::repeat(Real::NEG_INFINITY),
+        ),
+        |(lo, hi), c| (lo.inf(c), hi.sup(c)),
+    );
+    let span = hi - lo;
+    let mut cell = (2.0 * rmax + margin.max(0.0)).max(Real::MIN_POSITIVE);
+    let dims = |cell: Real| span.map(|s| (s / cell).floor() as usize + 1);
+    let mut d = dims(cell);
+    while d.x.saturating_mul(d.y).saturating_mul(d.z) > 2 * n + 27 {
+        cell *= 1.25;
+        d = dims(cell);
+    }
+    let index = |c: &Vec3| -> [usize; 3] {
+        let q = (c - lo) / cell;
+        [
+            (q.x as usize).min(d.x - 1),
+            (q.y as usize).min(d.y - 1),
+            (q.z as usize).min(d.z - 1),
+        ]
+    };
+    let flat = |[x, y, z]: [usize; 3]| (z * d.y + y) * d.x + x;
+    let cells = d.x * d.y * d.z;
+    let Grid {
+        cell_of,
+        start,
+        sorted,
+        found,
+        fill,
+    } = grid;
+    cell_of.clear();
+    cell_of.extend(centers.iter().map(|c| flat(index(c)) as u32));
+    start.clear();
+    start.resize(cells + 1, 0);
+    for &k in cell_of.iter() {
+        start[k as usize + 1] += 1;
+    }
+    for k in 0..cells {
+        start[k + 1] += start[k];
+    }
+    sorted.clear();
+    sorted.resize(n, (Vec3::zeros(), 0.0, 0));
+    fill.clear();
+    fill.extend_from_slice(&start[..cells]);
+    for (i, &k) in cell_of.iter().enumerate() {
+        sorted[fill[k as usize] as usize] = (centers[i], radii[i], i as u32);
+        fill[k as usize] += 1;
+    }
+    // Spheres in cell order, so that consecutive ones read the same runs of neighbours.
+    // Each pair is visited once, from the earlier sphere in that order: the rest of its own
+    // row of cells, the next row, and the three rows of the layer above (a half stencil).
+    // The pairs are written without a branch on the distance test, whose outcome is
+    // unpredictable: every candidate is stored, and the count only moves for a pair.
+    found.clear();
+    let mut count = 0;
+    for (a, &(ci, ri, i)) in sorted.iter().enumerate() {
+        let [x, y, z] = index(&ci);
+        let (x0, x1) = (x.saturating_sub(1), (x + 1).min(d.x - 1));
+        let row = |cy: usize, cz: usize| {
+            start[flat([x0, cy, cz])] as usize..start[flat([x1, cy, cz]) + 1] as usize
+        };
+        let own = a + 1..row(y, z).end;
+        let next = (y + 1 < d.y).then(|| row(y + 1, z));
+        let above = (z + 1 < d.z)
+            .then(|| (y.saturating_sub(1)..=(y + 1).min(d.y - 1)).map(move |cy| row(cy, z + 1)))
+            .into_iter()
+            .flatten();
+        for run in std::iter::once(own).chain(next).chain(above) {
+            if found.len() < count + run.len() {
+                found.resize(2 * (count + run.len()), [0, 0]);
+            }
+            for &(cj, rj, j) in &sorted[run] {
+                let reach = ri + rj + margin;
+                found[count] = [i.min(j), i.max(j)];
+                count += usize::from(reach > 0.0 && (ci - cj).norm_squared() < reach * reach);
+            }
+        }
+    }
+    found.truncate(count);
+    // A counting sort by the first index, then each sphere's partners sorted.
+    fill.clear();
+    fill.resize(n + 1, 0);
+    for &[i, _] in found.iter() {
+        fill[i as usize + 1] += 1;
+    }
+    for i in 0..n {
+        fill[i + 1] += fill[i];
+    }
+    pairs.clear();
+    pairs.resize(found.len(), [0, 0]);
+    let mut next = fill[..n].to_vec();
+    for &p in found.iter() {
+        let k = &mut next[p[0] as usize];
+        pairs[*k as usize] = p;
+        *k += 1;
+    }
+    for i in 0..n {
+        pairs[fill[i] as usize..fill[i + 1] as usize].sort_unstable();
+    }
 }
 
 impl std::fmt::Debug for NeighbourSearch {
@@ -65,6 +208,23 @@ impl NeighbourSearch {
         self.pairs.clear();
         if n < 2 {
             return Vec::new();
+        }
+        let (rmin, rmax) = radii[..n]
+            .iter()
+            .fold((Real::INFINITY, 0.0), |(a, b): (Real, Real), &r| {
+                (a.min(r), b.max(r))
+            });
+        let finite = centers[..n].iter().all(|c| c.iter().all(|x| x.is_finite()));
+        if finite && rmin > 0.0 && rmax <= GRID_SIZE_RATIO * rmin {
+            grid_pairs(
+                &centers[..n],
+                &radii[..n],
+                margin,
+                rmax,
+                &mut self.grid,
+                &mut self.pairs,
+            );
+            return self.pairs.clone();
         }
         // Two spheres can be closer than `margin` only if their AABBs, each grown by half the
         // margin, overlap along every axis.
@@ -162,6 +322,38 @@ mod tests {
             assert_eq!(fast, slow, "n = {n}, margin = {margin}");
             assert!(n < 100 || !fast.is_empty());
         }
+    }
+
+    #[test]
+    fn sphere_pairs_of_similar_sizes_come_from_the_grid_and_match_brute_force() {
+        let mut search = NeighbourSearch::new();
+        for (n, seed, margin, spread) in [
+            (2, 1, 0.2, 0.0),
+            (500, 2, 0.15, 0.0),
+            (1500, 3, 0.25, 0.9),
+            (1500, 4, 0.0, 0.5),
+            (800, 5, -0.1, 0.3),
+        ] {
+            let (c, r) = random_bed(n, seed);
+            // Radii within a ratio of 2: 1 .. 1 + spread.
+            let r: Vec<Real> = r.iter().map(|x| 1.0 + spread * (x - 0.5)).collect();
+            let fast = search.sphere_pairs(&c, &r, margin);
+            let slow = sphere_pairs_brute_force(&c, &r, margin);
+            assert_eq!(fast, slow, "n = {n}, margin = {margin}, spread = {spread}");
+            assert!(n < 100 || !fast.is_empty());
+            assert!(search.grid.start.len() > 1, "the grid was used");
+        }
+        // A sparse set (two far clusters) keeps the cell count near the sphere count.
+        let (mut c, r) = random_bed(400, 6);
+        for x in c.iter_mut().skip(200) {
+            *x += Vec3::new(1e4, -3e3, 5e3);
+        }
+        let r = vec![1.0; r.len()];
+        assert_eq!(
+            search.sphere_pairs(&c, &r, 0.1),
+            sphere_pairs_brute_force(&c, &r, 0.1)
+        );
+        assert!(search.grid.start.len() <= 2 * 400 + 28);
     }
 
     #[test]
