@@ -15,7 +15,8 @@
 //!
 //! Measured on the 1,000-sphere die run: under the same closed contacts CG converges in 5-6
 //! iterations; under the factor of the previous load step (other contacts closed, after
-//! relaxation) not in 40, which is why a changed pattern factorises at once.
+//! relaxation) not in 40, nor in 100 on the jammed 40,000-sphere bed, which is why a changed
+//! pattern factorises at once.
 //!
 //! With a tight tolerance (1e-10 of the right-hand side by default) Newton's steps are those
 //! of the exact solve to well below its own tolerance, so its convergence is unchanged.
