@@ -17,7 +17,7 @@ use std::time::Instant;
 use grainpress_core::{Mat3, Real};
 use serde::{Deserialize, Serialize};
 
-use crate::linear::{LinearCounters, LinearError, LinearSolver};
+use crate::linear::{LinearCounters, LinearError, LinearSolver, holds};
 use crate::newton::dot;
 use crate::sparse::CscPattern;
 
@@ -160,11 +160,7 @@ impl LinearSolver for BlockJacobiCg {
     }
 
     fn analyze(&mut self, pattern: &Arc<CscPattern>) -> Result<(), LinearError> {
-        if !self
-            .pattern
-            .as_ref()
-            .is_some_and(|p| Arc::ptr_eq(p, pattern))
-        {
+        if !holds(&self.pattern, pattern) {
             self.pattern = Some(pattern.clone());
             self.counters.symbolic += 1;
         }

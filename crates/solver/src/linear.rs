@@ -89,6 +89,12 @@ pub trait LinearSolver: Send {
     fn counters(&self) -> &LinearCounters;
 }
 
+/// Whether `held` is this very pattern (the same allocation: patterns are shared, never
+/// edited, so that is how a solver knows its analysis still applies).
+pub(crate) fn holds(held: &Option<Arc<CscPattern>>, pattern: &Arc<CscPattern>) -> bool {
+    held.as_ref().is_some_and(|p| Arc::ptr_eq(p, pattern))
+}
+
 fn symbolic_view(p: &CscPattern) -> SymbolicSparseColMatRef<'_, usize> {
     SymbolicSparseColMatRef::new_checked(p.n(), p.n(), p.col_ptr(), None, p.row_idx())
 }
@@ -108,11 +114,7 @@ impl LinearSolver for FaerCholesky {
     }
 
     fn analyze(&mut self, pattern: &Arc<CscPattern>) -> Result<(), LinearError> {
-        if self
-            .pattern
-            .as_ref()
-            .is_some_and(|p| Arc::ptr_eq(p, pattern))
-        {
+        if holds(&self.pattern, pattern) {
             return Ok(());
         }
         let t = Instant::now();
@@ -184,11 +186,7 @@ impl LinearSolver for FaerLu {
     }
 
     fn analyze(&mut self, pattern: &Arc<CscPattern>) -> Result<(), LinearError> {
-        if self
-            .pattern
-            .as_ref()
-            .is_some_and(|p| Arc::ptr_eq(p, pattern))
-        {
+        if holds(&self.pattern, pattern) {
             return Ok(());
         }
         let t = Instant::now();
@@ -374,7 +372,7 @@ impl<L: LinearSolver> LinearSolver for Pruned<L> {
     }
 
     fn analyze(&mut self, pattern: &Arc<CscPattern>) -> Result<(), LinearError> {
-        if !self.full.as_ref().is_some_and(|p| Arc::ptr_eq(p, pattern)) {
+        if !holds(&self.full, pattern) {
             self.full = Some(pattern.clone());
             self.pattern = None;
         }

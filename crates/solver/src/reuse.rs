@@ -33,7 +33,7 @@ use grainpress_core::Real;
 use serde::{Deserialize, Serialize};
 
 use crate::cg::{CgConfig, PcgWork, pcg};
-use crate::linear::{FaerCholesky, LinearCounters, LinearError, LinearSolver};
+use crate::linear::{FaerCholesky, LinearCounters, LinearError, LinearSolver, holds};
 use crate::sparse::CscPattern;
 
 /// Settings of [`ReusedCholesky`].
@@ -132,11 +132,7 @@ impl LinearSolver for ReusedCholesky {
     }
 
     fn analyze(&mut self, pattern: &Arc<CscPattern>) -> Result<(), LinearError> {
-        if !self
-            .pattern
-            .as_ref()
-            .is_some_and(|p| Arc::ptr_eq(p, pattern))
-        {
+        if !holds(&self.pattern, pattern) {
             self.pattern = Some(pattern.clone());
             self.fresh = false;
             self.refactor = true;
