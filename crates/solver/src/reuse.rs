@@ -1,8 +1,8 @@
-//! A Cholesky factorisation kept across Newton iterations and load steps as the
+//! A Cholesky factorisation kept across Newton iterations on the same closed contacts as the
 //! preconditioner of conjugate gradients: the filling of the [`LinearSolver`] seam for large
 //! symmetric systems whose matrix changes little from one solve to the next.
 //!
-//! On a jammed bed of 40,000 spheres one numeric factorisation takes about 30 s and a solve
+//! On a jammed bed of 40,000 spheres one numeric factorisation takes 30-40 s and a solve
 //! with its factor a quarter of a second, and the Jacobian of Newton's next iteration on the
 //! same closed contacts differs from the factored one by the changed overlaps only. So
 //! `factor` factorises only when the pattern changed (a contact opened or closed, or the
@@ -62,7 +62,7 @@ impl Default for ReuseConfig {
     }
 }
 
-/// Sparse Cholesky whose factor is reused as a CG preconditioner; see the
+/// Sparse Cholesky whose factor is reused as a CG preconditioner on the same pattern; see the
 /// [module documentation](self).
 #[derive(Default)]
 pub struct ReusedCholesky {
