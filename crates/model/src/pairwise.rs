@@ -16,7 +16,7 @@ use std::sync::Arc;
 
 use grainpress_contact::ContactLaw;
 use grainpress_core::{Mat3, Real, Vec3};
-use grainpress_solver::CscPattern;
+use grainpress_solver::{CscPattern, NodeGeometry};
 
 use crate::contacts::{ContactList, Other};
 use crate::scene::Scene;
@@ -36,8 +36,10 @@ pub struct PairwiseLayout {
 const LOWER: [(usize, usize); 6] = [(0, 0), (1, 0), (2, 0), (1, 1), (2, 1), (2, 2)];
 
 impl PairwiseLayout {
-    /// Builds the pattern for `n` particles and the candidates of `list`.
-    pub fn new(n: usize, list: &ContactList) -> Self {
+    /// Builds the pattern for the particles at `centers` and the candidates of `list`; the
+    /// pattern carries the centres for a nested-dissection ordering when `geometric`.
+    pub fn new(centers: &[Vec3], list: &ContactList, geometric: bool) -> Self {
+        let n = centers.len();
         let mut e = Vec::with_capacity(6 * n + 9 * list.n_pairs);
         for i in 0..n {
             e.extend(LOWER.iter().map(|&(a, b)| (3 * i + a, 3 * i + b)));
@@ -53,7 +55,13 @@ impl PairwiseLayout {
                 }
             }
         }
-        let pattern = CscPattern::from_entries(3 * n, e);
+        let mut pattern = CscPattern::from_entries(3 * n, e);
+        if geometric {
+            pattern = pattern.with_geometry(Arc::new(NodeGeometry {
+                block: 3,
+                points: centers.to_vec(),
+            }));
+        }
         let find = |r, c| pattern.find(r, c).expect("entry in pattern");
         let diag = (0..n)
             .map(|i| LOWER.map(|(a, b)| find(3 * i + a, 3 * i + b)))

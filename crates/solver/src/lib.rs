@@ -14,6 +14,7 @@ pub mod cg;
 pub mod line_search;
 pub mod linear;
 pub mod newton;
+pub mod ordering;
 pub mod reuse;
 pub mod sparse;
 
@@ -23,5 +24,6 @@ pub use linear::{
     FaerCholesky, FaerLu, LinearCounters, LinearError, LinearSolver, LinearSolvers, Pruned,
 };
 pub use newton::{Damping, Evaluation, Newton, NewtonConfig, Outcome, PhaseTimes, Problem, Status};
+pub use ordering::NodeGeometry;
 pub use reuse::{ReuseConfig, ReusedCholesky};
 pub use sparse::CscPattern;

@@ -8,8 +8,15 @@
 use std::sync::Arc;
 use std::time::Instant;
 
+use faer::dyn_stack::{MemBuffer, MemStack};
+use faer::linalg::cholesky::llt::factor::LltRegularization;
 use faer::linalg::solvers::SolveCore;
-use faer::sparse::linalg::solvers::{Llt, Lu, SymbolicLlt, SymbolicLu};
+use faer::perm::PermRef;
+use faer::sparse::linalg::cholesky::{
+    CholeskySymbolicParams, LltRef, SymbolicCholesky, SymmetricOrdering,
+    factorize_symbolic_cholesky,
+};
+use faer::sparse::linalg::solvers::{Lu, SymbolicLu};
 use faer::sparse::{SparseColMatRef, SymbolicSparseColMatRef};
 use faer::{Conj, MatMut, Side};
 use grainpress_core::Real;
@@ -57,6 +64,8 @@ pub struct LinearCounters {
     pub unconverged: u64,
     /// Solves preconditioned by the factor of an earlier matrix ([`crate::ReusedCholesky`]).
     pub reused: u64,
+    /// Symbolic analyses that kept the nested-dissection ordering ([`crate::ordering`]).
+    pub dissected: u64,
 }
 
 impl LinearCounters {
@@ -72,6 +81,7 @@ impl LinearCounters {
         self.iterations += other.iterations;
         self.unconverged += other.unconverged;
         self.reused += other.reused;
+        self.dissected += other.dissected;
     }
 }
 
@@ -100,12 +110,28 @@ fn symbolic_view(p: &CscPattern) -> SymbolicSparseColMatRef<'_, usize> {
 }
 
 /// Sparse Cholesky LL^T of a symmetric positive definite matrix stored as its lower triangle.
+///
+/// The fill-reducing ordering is approximate minimum degree, or nested dissection
+/// ([`crate::ordering`]) when the pattern knows where its unknowns sit, has at least
+/// [`MIN_NODES`](crate::ordering::MIN_NODES) nodes, and the dissection's factor is the
+/// smaller of the two (both symbolic analyses together cost a few per cent of one numeric
+/// factorisation).
 #[derive(Default)]
 pub struct FaerCholesky {
     pattern: Option<Arc<CscPattern>>,
-    symbolic: Option<SymbolicLlt<usize>>,
-    numeric: Option<Llt<usize, Real>>,
+    symbolic: Option<SymbolicCholesky<usize>>,
+    /// The factor's values (empty until a factorisation succeeds).
+    factor: Vec<Real>,
+    factored: bool,
     counters: LinearCounters,
+}
+
+impl FaerCholesky {
+    /// Entries of the factor of the analysed pattern (0 before `analyze`): its memory is
+    /// eight bytes each.
+    pub fn factor_entries(&self) -> usize {
+        self.symbolic.as_ref().map_or(0, |s| s.len_val())
+    }
 }
 
 impl LinearSolver for FaerCholesky {
@@ -118,13 +144,36 @@ impl LinearSolver for FaerCholesky {
             return Ok(());
         }
         let t = Instant::now();
-        let sym = SymbolicLlt::try_new(symbolic_view(pattern), Side::Lower)
-            .map_err(|e| LinearError::Backend(format!("{e:?}")))?;
+        let analyse = |ordering| {
+            factorize_symbolic_cholesky(
+                symbolic_view(pattern),
+                Side::Lower,
+                ordering,
+                CholeskySymbolicParams::default(),
+            )
+            .map_err(|e| LinearError::Backend(format!("{e:?}")))
+        };
+        let mut sym = analyse(SymmetricOrdering::Amd)?;
+        if let Some(g) = pattern.geometry()
+            && g.points.len() >= crate::ordering::MIN_NODES
+        {
+            let fwd = crate::ordering::nested_dissection(pattern, g);
+            let mut inv = vec![0; fwd.len()];
+            for (new, &old) in fwd.iter().enumerate() {
+                inv[old] = new;
+            }
+            let perm = PermRef::new_checked(&fwd, &inv, pattern.n());
+            let dissected = analyse(SymmetricOrdering::Custom(perm))?;
+            if dissected.len_val() < sym.len_val() {
+                sym = dissected;
+                self.counters.dissected += 1;
+            }
+        }
         self.counters.symbolic += 1;
         self.counters.symbolic_s += t.elapsed().as_secs_f64();
         self.symbolic = Some(sym);
         self.pattern = Some(pattern.clone());
-        self.numeric = None;
+        self.factored = false;
         Ok(())
     }
 
@@ -137,30 +186,54 @@ impl LinearSolver for FaerCholesky {
         }
         let t = Instant::now();
         self.counters.numeric += 1;
+        self.factored = false;
         let mat = SparseColMatRef::new(symbolic_view(p), values);
-        let res = Llt::try_new_with_symbolic(sym.clone(), mat, Side::Lower);
+        let par = faer::get_global_parallelism();
+        self.factor.clear();
+        self.factor
+            .try_reserve_exact(sym.len_val())
+            .map_err(|_| LinearError::Backend("out of memory for the Cholesky factor".into()))?;
+        self.factor.resize(sym.len_val(), 0.0);
+        let mut scratch =
+            MemBuffer::try_new(sym.factorize_numeric_llt_scratch::<Real>(par, Default::default()))
+                .map_err(|_| LinearError::Backend("out of memory for the factorisation".into()))?;
+        let res = sym.factorize_numeric_llt(
+            &mut self.factor,
+            mat,
+            Side::Lower,
+            LltRegularization::default(),
+            par,
+            MemStack::new(&mut scratch),
+            Default::default(),
+        );
         self.counters.numeric_s += t.elapsed().as_secs_f64();
         match res {
-            Ok(f) => {
-                self.numeric = Some(f);
+            Ok(_) => {
+                self.factored = true;
                 Ok(())
             }
             Err(_) => {
                 self.counters.numeric_failed += 1;
-                self.numeric = None;
                 Err(LinearError::NotPositiveDefinite)
             }
         }
     }
 
     fn solve(&mut self, rhs: &mut [Real]) -> Result<(), LinearError> {
-        let f = self
-            .numeric
-            .as_ref()
-            .ok_or(LinearError::Usage("solve before factor"))?;
+        let sym = match (&self.symbolic, self.factored) {
+            (Some(sym), true) => sym,
+            _ => return Err(LinearError::Usage("solve before factor")),
+        };
         let t = Instant::now();
         let n = rhs.len();
-        f.solve_in_place_with_conj(Conj::No, MatMut::from_column_major_slice_mut(rhs, n, 1));
+        let par = faer::get_global_parallelism();
+        let mut scratch = MemBuffer::new(sym.solve_in_place_scratch::<Real>(1, par));
+        LltRef::new(sym, &self.factor).solve_in_place_with_conj(
+            Conj::No,
+            MatMut::from_column_major_slice_mut(rhs, n, 1),
+            par,
+            MemStack::new(&mut scratch),
+        );
         self.counters.solves += 1;
         self.counters.solve_s += t.elapsed().as_secs_f64();
         Ok(())
@@ -358,7 +431,10 @@ impl<L: LinearSolver> Pruned<L> {
                     }
                 }
             }
-            let p = CscPattern::from_entries(full.n(), entries);
+            let mut p = CscPattern::from_entries(full.n(), entries);
+            if let Some(g) = full.geometry() {
+                p = p.with_geometry(g.clone());
+            }
             self.inner.analyze(&p)?;
             self.pattern = Some(p);
         }

@@ -8,13 +8,26 @@ use std::sync::Arc;
 
 use grainpress_core::Real;
 
-/// The sparsity pattern of a square matrix in compressed-sparse-column form, rows sorted.
-#[derive(Clone, Debug, PartialEq, Eq)]
+use crate::ordering::NodeGeometry;
+
+/// The sparsity pattern of a square matrix in compressed-sparse-column form, rows sorted,
+/// and where its unknowns sit in space if the problem knows (a hint for fill-reducing
+/// orderings, not part of the pattern: equality ignores it).
+#[derive(Clone, Debug)]
 pub struct CscPattern {
     n: usize,
     col_ptr: Vec<usize>,
     row_idx: Vec<usize>,
+    geometry: Option<Arc<NodeGeometry>>,
 }
+
+impl PartialEq for CscPattern {
+    fn eq(&self, other: &Self) -> bool {
+        (self.n, &self.col_ptr, &self.row_idx) == (other.n, &other.col_ptr, &other.row_idx)
+    }
+}
+
+impl Eq for CscPattern {}
 
 impl CscPattern {
     /// Builds an `n x n` pattern from `(row, column)` entries (any order, duplicates allowed).
@@ -40,7 +53,21 @@ impl CscPattern {
             n,
             col_ptr,
             row_idx,
+            geometry: None,
         })
+    }
+
+    /// The same pattern with the positions of its unknowns, from which Cholesky takes a
+    /// nested-dissection ordering ([`crate::ordering`]).
+    pub fn with_geometry(self: Arc<Self>, geometry: Arc<NodeGeometry>) -> Arc<Self> {
+        let mut p = Arc::unwrap_or_clone(self);
+        p.geometry = Some(geometry);
+        Arc::new(p)
+    }
+
+    /// Where the unknowns sit, if known.
+    pub fn geometry(&self) -> Option<&Arc<NodeGeometry>> {
+        self.geometry.as_ref()
     }
 
     /// Matrix dimension.
