@@ -17,7 +17,7 @@ use std::time::Instant;
 use grainpress_core::{Mat3, Real};
 use serde::{Deserialize, Serialize};
 
-use crate::linear::{LinearCounters, LinearError, LinearSolver, holds};
+use crate::linear::{LinearCounters, LinearError, LinearSolver, holds, solvable};
 use crate::newton::dot;
 use crate::sparse::CscPattern;
 
@@ -221,13 +221,7 @@ impl LinearSolver for BlockJacobiCg {
 
     fn solve(&mut self, rhs: &mut [Real]) -> Result<(), LinearError> {
         let t = Instant::now();
-        let pattern = self
-            .pattern
-            .clone()
-            .ok_or(LinearError::Usage("solve before analyze"))?;
-        if rhs.len() != pattern.n() || self.values.len() != pattern.nnz() {
-            return Err(LinearError::Usage("solve before factor, or sizes disagree"));
-        }
+        let pattern = solvable(&self.pattern, &self.values, rhs)?;
         self.counters.solves += 1;
         let mut work = std::mem::take(&mut self.work);
         let blocks = &self.inverse_blocks;

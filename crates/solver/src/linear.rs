@@ -105,6 +105,22 @@ pub(crate) fn holds(held: &Option<Arc<CscPattern>>, pattern: &Arc<CscPattern>) -
     held.as_ref().is_some_and(|p| Arc::ptr_eq(p, pattern))
 }
 
+/// The pattern an iterative solve runs on, once `analyze` and `factor` have given it one
+/// and values of its size, for a right-hand side of its dimension.
+pub(crate) fn solvable(
+    pattern: &Option<Arc<CscPattern>>,
+    values: &[Real],
+    rhs: &[Real],
+) -> Result<Arc<CscPattern>, LinearError> {
+    let pattern = pattern
+        .clone()
+        .ok_or(LinearError::Usage("solve before analyze"))?;
+    if rhs.len() != pattern.n() || values.len() != pattern.nnz() {
+        return Err(LinearError::Usage("solve before factor, or sizes disagree"));
+    }
+    Ok(pattern)
+}
+
 fn symbolic_view(p: &CscPattern) -> SymbolicSparseColMatRef<'_, usize> {
     SymbolicSparseColMatRef::new_checked(p.n(), p.n(), p.col_ptr(), None, p.row_idx())
 }

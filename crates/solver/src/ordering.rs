@@ -193,27 +193,8 @@ mod tests {
             }
         }
         let dim = 3 * n + 2;
-        let mut entries = vec![];
-        let mut vals = vec![];
-        for (&(bi, bj), b) in &blocks {
-            for r in 0..3 {
-                for c in 0..3 {
-                    if 3 * bi + r >= 3 * bj + c {
-                        entries.push((3 * bi + r, 3 * bj + c));
-                        vals.push(b[(r, c)]);
-                    }
-                }
-            }
-        }
-        for e in [3 * n, 3 * n + 1] {
-            entries.extend([(e, e), (e, 0)]);
-            vals.extend([4.0, 0.5]);
-        }
-        let pattern = CscPattern::from_entries(dim, entries.clone());
-        let mut values = vec![0.0; pattern.nnz()];
-        for (&(r, c), v) in entries.iter().zip(&vals) {
-            values[pattern.find(r, c).unwrap()] += v;
-        }
+        let extra = [3 * n, 3 * n + 1].map(|e| [(e, e, 4.0), (e, 0, 0.5)]);
+        let (pattern, values) = lower_triangle(dim, &blocks, extra.as_flattened());
         (pattern, values, points)
     }
 
@@ -228,6 +209,31 @@ mod tests {
             assert_eq!((b[0] % 3, b[1], b[2]), (0, b[0] + 1, b[0] + 2));
         }
         assert_eq!(order[pattern.n() - 2..], [pattern.n() - 2, pattern.n() - 1]);
+    }
+
+    /// The lower triangle of the matrix of 3 x 3 `blocks` (block row >= block column) and
+    /// of the `extra` entries, in a pattern of dimension `dim`.
+    fn lower_triangle(
+        dim: usize,
+        blocks: &std::collections::BTreeMap<(usize, usize), Mat3>,
+        extra: &[(usize, usize, Real)],
+    ) -> (Arc<CscPattern>, Vec<Real>) {
+        let mut entries = extra.to_vec();
+        for (&(bi, bj), b) in blocks {
+            for r in 0..3 {
+                for c in 0..3 {
+                    if 3 * bi + r >= 3 * bj + c {
+                        entries.push((3 * bi + r, 3 * bj + c, b[(r, c)]));
+                    }
+                }
+            }
+        }
+        let pattern = CscPattern::from_entries(dim, entries.iter().map(|e| (e.0, e.1)).collect());
+        let mut values = vec![0.0; pattern.nnz()];
+        for &(r, c, v) in &entries {
+            values[pattern.find(r, c).unwrap()] += v;
+        }
+        (pattern, values)
     }
 
     /// Factor entries and solution of `pattern` under faer's Cholesky.
@@ -298,23 +304,7 @@ mod tests {
             *blocks.get_mut(&(j, j)).unwrap() += k;
             *blocks.entry((i, j)).or_insert(Mat3::zeros()) -= k;
         }
-        let mut entries = vec![];
-        let mut vals = vec![];
-        for (&(bi, bj), b) in &blocks {
-            for r in 0..3 {
-                for c in 0..3 {
-                    if 3 * bi + r >= 3 * bj + c {
-                        entries.push((3 * bi + r, 3 * bj + c));
-                        vals.push(b[(r, c)]);
-                    }
-                }
-            }
-        }
-        let pattern = CscPattern::from_entries(3 * n, entries.clone());
-        let mut values = vec![0.0; pattern.nnz()];
-        for (&(r, c), v) in entries.iter().zip(&vals) {
-            values[pattern.find(r, c).unwrap()] = *v;
-        }
+        let (pattern, values) = lower_triangle(3 * n, &blocks, &[]);
         let geometric = pattern
             .clone()
             .with_geometry(Arc::new(NodeGeometry { block: 3, points }));

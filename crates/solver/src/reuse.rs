@@ -33,7 +33,7 @@ use grainpress_core::Real;
 use serde::{Deserialize, Serialize};
 
 use crate::cg::{CgConfig, PcgWork, pcg};
-use crate::linear::{FaerCholesky, LinearCounters, LinearError, LinearSolver, holds};
+use crate::linear::{FaerCholesky, LinearCounters, LinearError, LinearSolver, holds, solvable};
 use crate::sparse::CscPattern;
 
 /// Settings of [`ReusedCholesky`].
@@ -156,13 +156,7 @@ impl LinearSolver for ReusedCholesky {
     }
 
     fn solve(&mut self, rhs: &mut [Real]) -> Result<(), LinearError> {
-        let pattern = self
-            .pattern
-            .clone()
-            .ok_or(LinearError::Usage("solve before analyze"))?;
-        if rhs.len() != pattern.n() || self.values.len() != pattern.nnz() {
-            return Err(LinearError::Usage("solve before factor, or sizes disagree"));
-        }
+        let pattern = solvable(&self.pattern, &self.values, rhs)?;
         let t = Instant::now();
         self.counters.solves += 1;
         if !self.fresh {
