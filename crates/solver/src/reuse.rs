@@ -109,6 +109,7 @@ impl ReusedCholesky {
         self.counters.numeric = c.numeric;
         self.counters.numeric_s = c.numeric_s;
         self.counters.numeric_failed = c.numeric_failed;
+        self.counters.dissected = c.dissected;
         self.fresh = res.is_ok();
         self.refactor = res.is_err();
         self.factored_n = res.is_ok().then_some(pattern_n);
