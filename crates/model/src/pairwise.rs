@@ -37,8 +37,8 @@ const LOWER: [(usize, usize); 6] = [(0, 0), (1, 0), (2, 0), (1, 1), (2, 1), (2, 
 
 impl PairwiseLayout {
     /// Builds the pattern for the particles at `centers` and the candidates of `list`; the
-    /// pattern carries the centres for a nested-dissection ordering when `geometric`.
-    pub fn new(centers: &[Vec3], list: &ContactList, geometric: bool) -> Self {
+    /// pattern carries the centres, for a nested-dissection ordering.
+    pub fn new(centers: &[Vec3], list: &ContactList) -> Self {
         let n = centers.len();
         let mut e = Vec::with_capacity(6 * n + 9 * list.n_pairs);
         for i in 0..n {
@@ -55,13 +55,10 @@ impl PairwiseLayout {
                 }
             }
         }
-        let mut pattern = CscPattern::from_entries(3 * n, e);
-        if geometric {
-            pattern = pattern.with_geometry(Arc::new(NodeGeometry {
-                block: 3,
-                points: centers.to_vec(),
-            }));
-        }
+        let pattern = CscPattern::from_entries(3 * n, e).with_geometry(Arc::new(NodeGeometry {
+            block: 3,
+            points: centers.to_vec(),
+        }));
         let find = |r, c| pattern.find(r, c).expect("entry in pattern");
         let diag = (0..n)
             .map(|i| LOWER.map(|(a, b)| find(3 * i + a, 3 * i + b)))

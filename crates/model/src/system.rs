@@ -289,7 +289,7 @@ impl System {
     /// The Jacobian layout of a pairwise law at the current contacts.
     fn pairwise_layout(&self) -> &PairwiseLayout {
         self.layout
-            .get_or_init(|| PairwiseLayout::new(&self.scene.centers, &self.list, true))
+            .get_or_init(|| PairwiseLayout::new(&self.scene.centers, &self.list))
     }
 
     /// Stiffness that scales the gamma equations into forces: E* R.

@@ -103,13 +103,17 @@ impl ReusedCholesky {
         let pattern_n = pattern.n();
         self.cholesky.analyze(pattern)?;
         let res = self.cholesky.factor(&self.values);
-        let c = self.cholesky.counters();
-        self.counters.symbolic = c.symbolic;
-        self.counters.symbolic_s = c.symbolic_s;
-        self.counters.numeric = c.numeric;
-        self.counters.numeric_s = c.numeric_s;
-        self.counters.numeric_failed = c.numeric_failed;
-        self.counters.dissected = c.dissected;
+        // The analyses and factorisations are the inner Cholesky's; the solves are this
+        // solver's own.
+        let own = &self.counters;
+        self.counters = LinearCounters {
+            solves: own.solves,
+            solve_s: own.solve_s,
+            iterations: own.iterations,
+            unconverged: own.unconverged,
+            reused: own.reused,
+            ..self.cholesky.counters().clone()
+        };
         self.fresh = res.is_ok();
         self.refactor = res.is_err();
         self.factored_n = res.is_ok().then_some(pattern_n);
