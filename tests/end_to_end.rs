@@ -225,6 +225,28 @@ fn a_reused_cholesky_factor_reaches_the_equilibrium_of_one_factorisation_per_ite
     assert_same_equilibria(&direct, &reused);
 }
 
+/// The nonlocal law's coupled Newton with GMRES (preconditioned by the Cholesky factor of the
+/// position block, inexact steps) reaches the equilibrium of the coupled Newton with LU.
+#[test]
+fn gmres_reaches_the_nonlocal_equilibrium_of_lu() {
+    let (_, bed) = jammed_bed();
+    let law = "[law.nonlocal]\n[solver]\nlinear =";
+    let lu = continue_from(bed.path(), &format!("{law} \"lu\""), 0.35, 5, 0.75);
+    let gmres = continue_from(bed.path(), &format!("{law} \"gmres\""), 0.35, 5, 0.75);
+    assert!(lu.linear.numeric > 0 && lu.linear.iterations == 0, "{:?}", lu.linear);
+    assert!(
+        gmres.linear_solver.contains("GMRES"),
+        "{}",
+        gmres.linear_solver
+    );
+    assert!(
+        gmres.linear.iterations > 0 && gmres.linear.unconverged == 0,
+        "{:?}",
+        gmres.linear
+    );
+    assert_same_equilibria(&lu, &gmres);
+}
+
 /// Every step of `other` converged to the contacts, Z and punch force (to 1e-7) of the same
 /// step of `direct`, at least four of them loaded.
 fn assert_same_equilibria(direct: &RunResult, other: &RunResult) {

@@ -20,8 +20,8 @@ use grainpress_loading::die::DieCompaction;
 use grainpress_model::{RelaxConfig, SystemConfig, Tangent, Tolerance};
 use grainpress_packing::DepositionConfig;
 use grainpress_solver::{
-    Backtracking, BlockJacobiCg, CgConfig, Damping, LinearSolvers, Newton, NewtonConfig, Pruned,
-    ReuseConfig, ReusedCholesky,
+    Backtracking, BlockGmres, BlockJacobiCg, CgConfig, Damping, GmresConfig, LinearSolvers, Newton,
+    NewtonConfig, Pruned, ReuseConfig, ReusedCholesky,
 };
 use serde::{Deserialize, Serialize};
 
@@ -78,22 +78,31 @@ pub enum Protocol {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum LinearKind {
-    /// Cholesky for symmetric systems, LU otherwise. From `[solver.reuse] min_unknowns`
-    /// (default 30,000: 10,000 spheres) on, the Cholesky factor is kept across the Newton
-    /// iterations of a load step on the same closed contacts as the preconditioner of
-    /// conjugate gradients, and the matrix factorised again only when they change.
+    /// Cholesky for symmetric systems. From `[solver.reuse] min_unknowns` (default 30,000:
+    /// 10,000 spheres) on, the Cholesky factor is kept across the Newton iterations of a load
+    /// step on the same closed contacts as the preconditioner of conjugate gradients, and the
+    /// matrix factorised again only when they change. The unsymmetric systems of laws that
+    /// couple per particle: LU below `[solver.gmres] min_unknowns` (default 3,000: beds of a
+    /// few hundred spheres), GMRES preconditioned by the Cholesky factor of the position
+    /// block from there.
     #[default]
     Auto,
     /// Cholesky factorised at every Newton iteration for symmetric systems, LU otherwise.
     Cholesky,
-    /// Sparse LU for the unsymmetric systems of laws that couple per particle (what `auto`
-    /// uses for them too). Symmetric systems are stored as one triangle and always go to
+    /// Sparse LU for the unsymmetric systems of laws that couple per particle, at every size
+    /// (its memory grows with the contact-to-contact coupling: about 1 GB at 2,000 spheres).
+    /// Symmetric systems are stored as one triangle and always go to
     /// Cholesky, so a pairwise law rejects this.
     Lu,
     /// Conjugate gradients with a block-Jacobi preconditioner for the symmetric systems
     /// (settings in `[solver.cg]`), no factorisation and no fill; LU for the unsymmetric
     /// ones.
     Cg,
+    /// GMRES for the unsymmetric systems of laws that couple per particle at every size,
+    /// preconditioned by the Cholesky factor of their position block (settings in
+    /// `[solver.gmres]`): the memory of the Hertz problem's factor instead of an LU of the
+    /// whole coupled system. Symmetric systems as under `auto`.
+    Gmres,
 }
 
 /// `[solver]`.
@@ -116,6 +125,8 @@ pub struct SolverSection {
     pub cg: CgConfig,
     /// When and how `linear = "auto"` reuses a Cholesky factor.
     pub reuse: ReuseConfig,
+    /// Settings of GMRES (`linear = "auto"` and `"gmres"`).
+    pub gmres: GmresConfig,
     /// Jacobian Newton factorises: "auto" (exact, convex fallback), "material" or "exact".
     pub tangent: Tangent,
     /// Error (in tolerances) above which Newton iterates on the convex approximation of the
@@ -139,6 +150,7 @@ impl Default for SolverSection {
             linear: LinearKind::Auto,
             cg: CgConfig::default(),
             reuse: ReuseConfig::default(),
+            gmres: GmresConfig::default(),
             tangent: s.tangent,
             convex_above: None,
             relax: s.relax,
@@ -163,11 +175,18 @@ impl SolverSection {
             LinearKind::Cholesky | LinearKind::Lu => LinearSolvers::default(),
             LinearKind::Auto => LinearSolvers {
                 symmetric: Box::new(Pruned::new(ReusedCholesky::new(self.reuse))),
-                ..Default::default()
+                general: Box::new(Pruned::new(BlockGmres::new(self.gmres))),
             },
             LinearKind::Cg => LinearSolvers {
                 symmetric: Box::new(Pruned::new(BlockJacobiCg::new(self.cg))),
                 ..Default::default()
+            },
+            LinearKind::Gmres => LinearSolvers {
+                symmetric: Box::new(Pruned::new(ReusedCholesky::new(self.reuse))),
+                general: Box::new(Pruned::new(BlockGmres::new(GmresConfig {
+                    min_unknowns: 0,
+                    ..self.gmres
+                }))),
             },
         }
     }
@@ -199,6 +218,9 @@ impl SolverSection {
         at_least_one("solver.cg.max_iterations", self.cg.max_iterations)?;
         positive("solver.reuse.tolerance", self.reuse.tolerance)?;
         at_least_one("solver.reuse.max_iterations", self.reuse.max_iterations)?;
+        positive("solver.gmres.tolerance", self.gmres.tolerance)?;
+        at_least_one("solver.gmres.restart", self.gmres.restart)?;
+        at_least_one("solver.gmres.max_iterations", self.gmres.max_iterations)?;
         let r = self.relax;
         positive("solver.relax.min_reduction", r.min_reduction)?;
         non_negative("solver.relax.handover", r.handover)?;

@@ -326,9 +326,12 @@ pub fn run(
         .map_err(|e| anyhow::anyhow!("{origin}: {e}"))?;
     let law_name = law.name();
     let coupling = law.coupling();
-    if coupling == Coupling::Pairwise && cfg.solver.linear == LinearKind::Lu {
+    if coupling == Coupling::Pairwise
+        && let kind @ (LinearKind::Lu | LinearKind::Gmres) = cfg.solver.linear
+    {
+        let kind = serde_json::to_value(kind)?;
         anyhow::bail!(
-            "{origin}: solver.linear = \"lu\" does not apply to the {law_name} law: its system is \
+            "{origin}: solver.linear = {kind} does not apply to the {law_name} law: its system is \
              symmetric and stored as one triangle, factorised by Cholesky; use \"auto\""
         );
     }

@@ -23,7 +23,7 @@ use std::sync::Arc;
 
 use grainpress_contact::{ContactLaw, NonlocalCoupling, NonlocalForm, Particle};
 use grainpress_core::{Mat3, Real, Vec3};
-use grainpress_solver::CscPattern;
+use grainpress_solver::{CscPattern, NodeGeometry};
 
 use crate::contacts::{ContactList, Other};
 use crate::pairwise::{pair_stiffness, wall_stiffness};
@@ -249,7 +249,13 @@ impl NonlocalLayout {
                 None,
             );
             let recorded = entries[dim..].to_vec();
-            let pattern = CscPattern::from_entries(dim, entries);
+            // The positions come first, three per sphere: the geometry tells an ordering
+            // where they sit and a block solver where the position block ends.
+            let pattern =
+                CscPattern::from_entries(dim, entries).with_geometry(Arc::new(NodeGeometry {
+                    block: 3,
+                    points: scene.centers.clone(),
+                }));
             let slots = recorded
                 .iter()
                 .map(|&(r, c)| pattern.find(r, c).expect("recorded entry"))
