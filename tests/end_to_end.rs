@@ -233,7 +233,11 @@ fn gmres_reaches_the_nonlocal_equilibrium_of_lu() {
     let law = "[law.nonlocal]\n[solver]\nlinear =";
     let lu = continue_from(bed.path(), &format!("{law} \"lu\""), 0.35, 5, 0.75);
     let gmres = continue_from(bed.path(), &format!("{law} \"gmres\""), 0.35, 5, 0.75);
-    assert!(lu.linear.numeric > 0 && lu.linear.iterations == 0, "{:?}", lu.linear);
+    assert!(
+        lu.linear.numeric > 0 && lu.linear.iterations == 0,
+        "{:?}",
+        lu.linear
+    );
     assert!(
         gmres.linear_solver.contains("GMRES"),
         "{}",

@@ -130,8 +130,8 @@ pub struct SolverSection {
     /// Jacobian Newton factorises: "auto" (exact, convex fallback), "material" or "exact".
     pub tangent: Tangent,
     /// Error (in tolerances) above which Newton iterates on the convex approximation of the
-    /// Jacobian. Default: 1000 for laws coupling per particle (their LU factorisation cannot
-    /// tell an indefinite tangent), never for pairwise laws (Cholesky falls back by itself).
+    /// Jacobian. Default: 1000 for laws coupling per particle (neither their LU nor their
+    /// GMRES tells an indefinite tangent), never for pairwise laws (Cholesky falls back by itself).
     pub convex_above: Option<Real>,
     /// FIRE relaxation before each Newton solve.
     pub relax: RelaxConfig,

@@ -1,0 +1,119 @@
+//! One linear solve of the nonlocal law's coupled Newton system on a jammed bed: sparse LU
+//! against GMRES preconditioned by the Cholesky factor of the position block
+//! (`grainpress_solver::gmres`).
+//!
+//! ```text
+//! cargo run --release -p grainpress-driver --example coupled_solve -- <checkpoint.json> [lu]
+//! ```
+//!
+//! Reads the state of a die run (its `checkpoint.json`: positions and walls, in balance under
+//! the run's law), builds the nonlocal law's system on it (nu = 0.35; the gammas of the
+//! checkpoint, zero for a Hertz run's), assembles its
+//! Jacobian with Newton's smallest damping, and solves J du = -r once with GMRES and, if
+//! `lu` is given, once with LU, each on the closed contacts only (as Newton does). Prints the
+//! times of analysis, factorisation and solve, GMRES's iterations, each solution's relative
+//! residual and the peak memory after each solver (the LU runs last, so its figure includes
+//! GMRES's). Set `RAYON_NUM_THREADS=1` to measure one core.
+
+#![allow(clippy::print_stdout)] // printing the measurements is this example's job
+
+use std::time::Instant;
+
+use grainpress_core::{Material, Real};
+use grainpress_driver::run::Checkpoint;
+use grainpress_model::{Scene, System, SystemConfig};
+use grainpress_solver::{
+    BlockGmres, FaerLu, GmresConfig, LinearSolver, NewtonConfig, Problem, Pruned,
+};
+
+fn main() -> anyhow::Result<()> {
+    let mut args = std::env::args().skip(1);
+    let path = args
+        .next()
+        .ok_or_else(|| anyhow::anyhow!("usage: coupled_solve <checkpoint.json> [lu]"))?;
+    let with_lu = args.next().as_deref() == Some("lu");
+    let checkpoint: Checkpoint = serde_json::from_str(&std::fs::read_to_string(&path)?)?;
+    let n = checkpoint.radii.len();
+    let material = Material {
+        young_modulus: 7e9,
+        poisson_ratio: 0.35,
+    };
+    let scene = grainpress_loading::die::die_scene(
+        Scene {
+            centers: checkpoint.state.centers.clone(),
+            radii: checkpoint.radii.clone(),
+            materials: vec![material; n],
+            walls: vec![],
+        },
+        checkpoint.die_radius_m,
+    );
+    let law = grainpress_driver::law_by_name("nonlocal")?.build()?;
+    let t = Instant::now();
+    let mut system = System::new(scene, law, SystemConfig::default());
+    system.restore_state(&checkpoint.state);
+    let mut problem = system.problem();
+    let u = system.unknowns();
+    let dim = problem.len();
+    let pattern = problem.pattern();
+    let mut r = vec![0.0; dim];
+    let mut jac = vec![0.0; pattern.nnz()];
+    problem.evaluate(&u, &mut r, Some(&mut jac));
+    // Newton's first damping: lambda |a_ii|, floored at a fraction of the mean diagonal.
+    let damping = NewtonConfig::default().damping;
+    let diag = pattern.diagonal_slots();
+    let mean = diag.iter().flatten().map(|&k| jac[k].abs()).sum::<Real>() / dim as Real;
+    for &k in diag.iter().flatten() {
+        jac[k] += damping.initial * jac[k].abs().max(damping.diagonal_floor * mean);
+    }
+    let b: Vec<Real> = r.iter().map(|x| -x).collect();
+    println!(
+        "{n} spheres, {dim} unknowns ({} positions), {} stored entries; assembled in {:.1} s; \
+         peak RSS {} MiB",
+        3 * n,
+        pattern.nnz(),
+        t.elapsed().as_secs_f64(),
+        grainpress_driver::output::peak_rss_bytes() >> 20
+    );
+
+    let gmres = Pruned::new(BlockGmres::new(GmresConfig {
+        min_unknowns: 0,
+        ..Default::default()
+    }));
+    let mut solvers: Vec<(&str, Box<dyn LinearSolver>)> = vec![("GMRES", Box::new(gmres))];
+    if with_lu {
+        solvers.push(("LU", Box::new(Pruned::new(FaerLu::default()))));
+    }
+    for (name, mut solver) in solvers {
+        let t = Instant::now();
+        solver.analyze(&pattern)?;
+        if let Err(e) = solver.factor(&jac) {
+            println!("{name}: {e}");
+            continue;
+        }
+        let factored = t.elapsed().as_secs_f64();
+        let t = Instant::now();
+        let mut x = b.clone();
+        solver.solve(&mut x)?;
+        let solved = t.elapsed().as_secs_f64();
+        let mut jx = vec![0.0; dim];
+        pattern.matvec(&jac, &x, &mut jx, false);
+        let res = jx
+            .iter()
+            .zip(&b)
+            .map(|(a, b)| (a - b).powi(2))
+            .sum::<Real>()
+            .sqrt()
+            / b.iter().map(|b| b * b).sum::<Real>().sqrt();
+        let c = solver.counters();
+        println!(
+            "{name}: analysis and factorisation {factored:.2} s (symbolic {:.2} s, numeric \
+             {:.2} s), solve {solved:.2} s, {} iterations, relative residual {res:.1e}, \
+             peak RSS {} MiB",
+            c.symbolic_s,
+            c.numeric_s,
+            c.iterations,
+            grainpress_driver::output::peak_rss_bytes() >> 20
+        );
+    }
+    Ok(())
+}
