@@ -60,9 +60,12 @@ pub struct GmresConfig {
 }
 
 impl Default for GmresConfig {
+    /// The tolerance: on 500 spheres to rho 1, 1e-8 gives the forces of 1e-10 to 14 digits
+    /// (249 against 243 Newton iterations) in 4,549 GMRES iterations instead of 10,538;
+    /// at 1e-10, 7 solves ran into the budget of 600, stalled between 1e-10 and 1e-9.
     fn default() -> Self {
         Self {
-            tolerance: 1e-10,
+            tolerance: 1e-8,
             restart: 60,
             max_iterations: 600,
             min_unknowns: MIN_UNKNOWNS,
