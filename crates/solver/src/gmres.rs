@@ -125,14 +125,7 @@ impl BlockGmres {
     /// The counters of the parts: the inner Cholesky's analyses and factorisations (its
     /// solves are preconditioner applications), GMRES's solves, and all of LU's work.
     fn update_counters(&mut self) {
-        let own = &self.own;
-        self.counters = LinearCounters {
-            solves: own.solves,
-            solve_s: own.solve_s,
-            iterations: own.iterations,
-            unconverged: own.unconverged,
-            ..self.cholesky.counters().clone()
-        };
+        self.counters = LinearCounters::iterating_over(self.cholesky.counters(), &self.own);
         self.counters.accumulate(self.lu.counters());
     }
 }
@@ -569,11 +562,7 @@ mod tests {
     fn below_its_size_it_is_lu() {
         let (p, v) = coupled(80, 1e-2, 0.3);
         let b: Vec<Real> = (0..p.n()).map(|i| (0.37 * i as Real).sin()).collect();
-        let mut lu = FaerLu::default();
-        lu.analyze(&p).unwrap();
-        lu.factor(&v).unwrap();
-        let mut direct = b.clone();
-        lu.solve(&mut direct).unwrap();
+        let (direct, lu) = lu_solution(&p, &v, &b);
         let mut s = BlockGmres::default();
         assert!(p.n() < s.config.min_unknowns);
         s.analyze(&p).unwrap();
@@ -582,8 +571,32 @@ mod tests {
         s.solve(&mut x).unwrap();
         assert_eq!(x, direct);
         let count = |c: &LinearCounters| (c.symbolic, c.numeric, c.solves, c.iterations);
-        assert_eq!(count(s.counters()), count(lu.counters()));
+        assert_eq!(count(s.counters()), count(&lu));
         assert_eq!(s.name(), "faer-lu");
+    }
+
+    /// The solution of `b` by LU, and LU's counters.
+    fn lu_solution(p: &Arc<CscPattern>, v: &[Real], b: &[Real]) -> (Vec<Real>, LinearCounters) {
+        let mut lu = FaerLu::default();
+        lu.analyze(p).unwrap();
+        lu.factor(v).unwrap();
+        let mut x = b.to_vec();
+        lu.solve(&mut x).unwrap();
+        (x, lu.counters().clone())
+    }
+
+    /// The solution of `b` by `s`, within GMRES's tolerance, close to `direct`.
+    fn assert_solves(s: &mut BlockGmres, p: &Arc<CscPattern>, v: &[Real], b: &[Real]) {
+        let direct = lu_solution(p, v, b).0;
+        s.analyze(p).unwrap();
+        s.factor(v).unwrap();
+        let mut x = b.to_vec();
+        s.solve(&mut x).unwrap();
+        assert!(relative_residual(p, v, &x, b) <= 1e-10);
+        let scale = direct.iter().fold(0.0, |m: Real, d| m.max(d.abs()));
+        for (a, d) in x.iter().zip(&direct) {
+            assert!((a - d).abs() <= 1e-7 * scale, "{a} vs {d}");
+        }
     }
 
     fn relative_residual(p: &CscPattern, v: &[Real], x: &[Real], b: &[Real]) -> Real {
@@ -597,21 +610,8 @@ mod tests {
     fn matches_lu_to_its_tolerance() {
         let (p, v) = coupled(80, 1e-2, 0.3);
         let b: Vec<Real> = (0..p.n()).map(|i| (0.37 * i as Real).sin()).collect();
-        let mut lu = FaerLu::default();
-        lu.analyze(&p).unwrap();
-        lu.factor(&v).unwrap();
-        let mut direct = b.clone();
-        lu.solve(&mut direct).unwrap();
         let mut s = BlockGmres::new(ALWAYS);
-        s.analyze(&p).unwrap();
-        s.factor(&v).unwrap();
-        let mut x = b.clone();
-        s.solve(&mut x).unwrap();
-        assert!(relative_residual(&p, &v, &x, &b) <= 1e-10);
-        let scale = direct.iter().fold(0.0, |m: Real, d| m.max(d.abs()));
-        for (a, d) in x.iter().zip(&direct) {
-            assert!((a - d).abs() <= 1e-7 * scale, "{a} vs {d}");
-        }
+        assert_solves(&mut s, &p, &v, &b);
         let c = s.counters();
         assert_eq!(
             (c.symbolic, c.numeric, c.solves, c.unconverged),
@@ -662,23 +662,10 @@ mod tests {
         // its diagonal positive, the whole matrix regular.
         let (p, v) = coupled(40, -0.02, 0.3);
         let b: Vec<Real> = (0..p.n()).map(|i| (0.23 * i as Real).sin()).collect();
-        let mut lu = FaerLu::default();
-        lu.analyze(&p).unwrap();
-        lu.factor(&v).unwrap();
-        let mut direct = b.clone();
-        lu.solve(&mut direct).unwrap();
         let mut s = BlockGmres::new(ALWAYS);
-        s.analyze(&p).unwrap();
-        s.factor(&v).unwrap();
+        assert_solves(&mut s, &p, &v, &b);
         let failed = s.counters().numeric_failed;
         assert!(failed >= 1, "the unshifted block is indefinite");
-        let mut x = b.clone();
-        s.solve(&mut x).unwrap();
-        assert!(relative_residual(&p, &v, &x, &b) <= 1e-10);
-        let scale = direct.iter().fold(0.0, |m: Real, d| m.max(d.abs()));
-        for (a, d) in x.iter().zip(&direct) {
-            assert!((a - d).abs() <= 1e-7 * scale, "{a} vs {d}");
-        }
         // The shift found is kept: the next factorisation on the pattern succeeds at once.
         s.factor(&v).unwrap();
         let c = s.counters();

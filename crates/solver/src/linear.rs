@@ -83,6 +83,20 @@ impl LinearCounters {
         self.reused += other.reused;
         self.dissected += other.dissected;
     }
+
+    /// The analyses and factorisations of `inner` with the solves of `own`: the counters of
+    /// a solver that iterates on top of an inner factorisation, whose own solves are
+    /// preconditioner applications.
+    pub(crate) fn iterating_over(inner: &LinearCounters, own: &LinearCounters) -> Self {
+        Self {
+            solves: own.solves,
+            solve_s: own.solve_s,
+            iterations: own.iterations,
+            unconverged: own.unconverged,
+            reused: own.reused,
+            ..inner.clone()
+        }
+    }
 }
 
 /// A sparse linear solver for A x = b with A of a fixed pattern.

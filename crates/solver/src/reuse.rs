@@ -105,15 +105,7 @@ impl ReusedCholesky {
         let res = self.cholesky.factor(&self.values);
         // The analyses and factorisations are the inner Cholesky's; the solves are this
         // solver's own.
-        let own = &self.counters;
-        self.counters = LinearCounters {
-            solves: own.solves,
-            solve_s: own.solve_s,
-            iterations: own.iterations,
-            unconverged: own.unconverged,
-            reused: own.reused,
-            ..self.cholesky.counters().clone()
-        };
+        self.counters = LinearCounters::iterating_over(self.cholesky.counters(), &self.counters);
         self.fresh = res.is_ok();
         self.refactor = res.is_err();
         self.factored_n = res.is_ok().then_some(pattern_n);
