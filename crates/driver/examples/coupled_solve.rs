@@ -3,7 +3,7 @@
 //! (`grainpress_solver::gmres`).
 //!
 //! ```text
-//! cargo run --release -p grainpress-driver --example coupled_solve -- <checkpoint.json> [lu]
+//! cargo run --release -p grainpress-driver --example coupled_solve -- <checkpoint.json> [lu | solve SECONDS]
 //! ```
 //!
 //! Reads the state of a die run (its `checkpoint.json`: positions and walls, in balance under
@@ -13,12 +13,16 @@
 //! `lu` is given, once with LU, each on the closed contacts only (as Newton does). Prints the
 //! times of analysis, factorisation and solve, GMRES's iterations, each solution's relative
 //! residual and the peak memory after each solver (the LU runs last, so its figure includes
-//! GMRES's). Set `RAYON_NUM_THREADS=1` to measure one core.
+//! GMRES's). With `solve SECONDS`, it then solves the nonlocal equilibrium at the walls of
+//! the checkpoint as a load step does (FIRE with following gammas, then the coupled Newton
+//! with `solver.linear = "auto"`), for at most that long, and prints its report. Set
+//! `RAYON_NUM_THREADS=1` to measure one core.
 
 #![allow(clippy::print_stdout)] // printing the measurements is this example's job
 
 use std::time::Instant;
 
+use grainpress_contact::Coupling;
 use grainpress_core::{Material, Real};
 use grainpress_driver::run::Checkpoint;
 use grainpress_model::{Scene, System, SystemConfig};
@@ -31,7 +35,16 @@ fn main() -> anyhow::Result<()> {
     let path = args
         .next()
         .ok_or_else(|| anyhow::anyhow!("usage: coupled_solve <checkpoint.json> [lu]"))?;
-    let with_lu = args.next().as_deref() == Some("lu");
+    let mode = args.next();
+    let with_lu = mode.as_deref() == Some("lu");
+    let solve_for: Option<f64> = match mode.as_deref() {
+        Some("solve") => Some(
+            args.next()
+                .ok_or_else(|| anyhow::anyhow!("solve needs a time limit in seconds"))?
+                .parse()?,
+        ),
+        _ => None,
+    };
     let checkpoint: Checkpoint = serde_json::from_str(&std::fs::read_to_string(&path)?)?;
     let n = checkpoint.radii.len();
     let material = Material {
@@ -51,6 +64,47 @@ fn main() -> anyhow::Result<()> {
     let t = Instant::now();
     let mut system = System::new(scene, law, SystemConfig::default());
     system.restore_state(&checkpoint.state);
+    one_solve(&system, with_lu, t)?;
+    if let Some(limit) = solve_for {
+        let section = grainpress_driver::config::SolverSection::default();
+        let mut newton = section.newton(Coupling::PerParticle);
+        newton.deadline = Some(Instant::now() + std::time::Duration::from_secs_f64(limit));
+        let mut linear = section.linear_solvers();
+        let t = Instant::now();
+        let report = system.solve(&newton, &mut linear);
+        let c = linear.counters();
+        println!(
+            "nonlocal solve: {:?} in {:.1} s, Newton's last error {} tolerances; {} FIRE and {} Newton \
+             iterations, {} neighbour rebuilds; relaxation {:.1} s, factorisation {:.1} s \
+             ({} numeric, {} failed), solves {:.1} s ({} GMRES iterations, {} at the budget); \
+             {}; peak RSS {} MiB",
+            report.outcome.status,
+            t.elapsed().as_secs_f64(),
+            report
+                .outcome
+                .errors
+                .last()
+                .map_or("-".to_string(), |e| format!("{e:.3e}")),
+            report.relax_iterations,
+            report.iterations,
+            report.rebuilds,
+            system.counters.relax_s,
+            c.numeric_s,
+            c.numeric,
+            c.numeric_failed,
+            c.solve_s,
+            c.iterations,
+            c.unconverged,
+            linear.names(),
+            grainpress_driver::output::peak_rss_bytes() >> 20
+        );
+    }
+    Ok(())
+}
+
+/// One coupled solve of the system's Newton step by GMRES and, with `with_lu`, by LU.
+fn one_solve(system: &System, with_lu: bool, t: Instant) -> anyhow::Result<()> {
+    let n = system.scene.len();
     let mut problem = system.problem();
     let u = system.unknowns();
     let dim = problem.len();
