@@ -595,6 +595,10 @@ fn step_ranges(steps: &[usize]) -> String {
     parts.join(", ")
 }
 
+/// Fraction of the run's largest punch pressure from which a step counts as load-bearing in
+/// the report's error line.
+const LOADED_FRACTION: f64 = 1e-3;
+
 /// The text printed after a run: where it got, how accurate, how long.
 pub fn report(res: &RunResult, out: &Path) -> String {
     let s = &res.summary;
@@ -606,12 +610,19 @@ pub fn report(res: &RunResult, out: &Path) -> String {
         s.steps_done, s.steps, s.newton_iters_total, s.relax_iters_total, s.cutbacks
     );
     if let Some(last) = res.rows.last() {
-        let worst = res
+        let converged = || res.rows.iter().filter(|r| r.converged);
+        let worst = converged().map(|r| r.max_imbalance_rel).fold(0.0, f64::max);
+        // Below the jamming onset the mean contact force is at round-off level and the
+        // absolute floor of the tolerance governs, so the relative measure says little there.
+        let p_max = res
             .rows
             .iter()
-            .filter(|r| r.converged)
-            .map(|r| r.max_imbalance_rel)
+            .map(|r| r.punch_pressure_pa)
             .fold(0.0, f64::max);
+        let loaded: Vec<f64> = converged()
+            .filter(|r| r.punch_pressure_pa >= LOADED_FRACTION * p_max && p_max > 0.0)
+            .map(|r| r.max_imbalance_rel)
+            .collect();
         let _ = writeln!(
             t,
             "final: rho {:.4}  Z {:.3}  Z(non-rattlers) {:.3}  punch {:.4e} Pa  die wall {:.4e} Pa",
@@ -622,10 +633,19 @@ pub fn report(res: &RunResult, out: &Path) -> String {
             last.die_wall_pressure_pa
         );
         let total: f64 = res.rows.iter().map(|r| r.wall_s).sum();
-        let _ = writeln!(
-            t,
-            "error: max force imbalance {worst:.2e} of the mean contact force over all converged steps (the absolute floor governs steps carrying almost no load); time {total:.2} s in steps"
-        );
+        let _ = if loaded.is_empty() {
+            writeln!(
+                t,
+                "error: max force imbalance {worst:.2e} of the mean contact force over all converged steps (no step carries load; the absolute floor governs); time {total:.2} s in steps"
+            )
+        } else {
+            writeln!(
+                t,
+                "error: max force imbalance {:.2e} of the mean contact force over the {} converged load-bearing steps (punch pressure at least {LOADED_FRACTION:.0e} of its largest), {worst:.2e} over all converged steps (the absolute floor governs those carrying almost no load); time {total:.2} s in steps",
+                loaded.iter().copied().fold(0.0, f64::max),
+                loaded.len()
+            )
+        };
     }
     if !s.unconverged_steps.is_empty() {
         let worst = res

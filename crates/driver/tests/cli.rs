@@ -341,6 +341,28 @@ fn steps_without_time(path: &Path) -> Vec<Vec<String>> {
 }
 
 #[test]
+fn the_report_gives_the_error_of_the_load_bearing_steps_apart() {
+    // 50 spheres past jamming: the floppy steps meet the absolute floor of the tolerance,
+    // which is large against their round-off mean contact force; the loaded ones meet the
+    // relative tolerance (default 1e-8 of the mean contact force).
+    let (o, dir) = run_config(&past_jamming(""));
+    assert!(o.status.success(), "{}", stderr(&o));
+    let report = String::from_utf8_lossy(&o.stdout);
+    let line = report
+        .lines()
+        .find(|l| l.starts_with("error: max force imbalance "))
+        .unwrap_or_else(|| panic!("no error line in {report}"));
+    let words: Vec<&str> = line.split_whitespace().collect();
+    let loaded: f64 = words[4].parse().unwrap();
+    let count: usize = words[words.iter().position(|w| *w == "converged").unwrap() - 1]
+        .parse()
+        .unwrap();
+    let rows = steps_without_time(&dir.path().join("out").join("steps.csv"));
+    assert!(count > 0 && count < rows.len(), "{line}");
+    assert!(loaded > 0.0 && loaded <= 1e-8, "{line}");
+}
+
+#[test]
 fn a_run_stopped_and_resumed_repeats_the_uninterrupted_run_exactly() {
     // 50 spheres compacted past jamming: floppy steps, the onset and jammed steps.
     let cfg_text = past_jamming("");
