@@ -151,6 +151,9 @@ pub struct RunResult {
     pub linear_solver: String,
     /// Their work counters.
     pub linear: LinearCounters,
+    /// The step of the jamming onset (the first whose punch carries load well above the
+    /// force floor), if the run reached it.
+    pub jamming_onset: Option<usize>,
 }
 
 /// How a run is carried out, beside its config.
@@ -573,6 +576,7 @@ pub fn run(
         summary,
         linear_solver,
         linear,
+        jamming_onset: jam.map(|j| j.step),
     })
 }
 
@@ -595,10 +599,6 @@ fn step_ranges(steps: &[usize]) -> String {
     parts.join(", ")
 }
 
-/// Fraction of the run's largest punch pressure from which a step counts as load-bearing in
-/// the report's error line.
-const LOADED_FRACTION: f64 = 1e-3;
-
 /// The text printed after a run: where it got, how accurate, how long.
 pub fn report(res: &RunResult, out: &Path) -> String {
     let s = &res.summary;
@@ -614,13 +614,8 @@ pub fn report(res: &RunResult, out: &Path) -> String {
         let worst = converged().map(|r| r.max_imbalance_rel).fold(0.0, f64::max);
         // Below the jamming onset the mean contact force is at round-off level and the
         // absolute floor of the tolerance governs, so the relative measure says little there.
-        let p_max = res
-            .rows
-            .iter()
-            .map(|r| r.punch_pressure_pa)
-            .fold(0.0, f64::max);
         let loaded: Vec<f64> = converged()
-            .filter(|r| r.punch_pressure_pa >= LOADED_FRACTION * p_max && p_max > 0.0)
+            .filter(|r| res.jamming_onset.is_some_and(|s| r.step >= s))
             .map(|r| r.max_imbalance_rel)
             .collect();
         let _ = writeln!(
@@ -636,14 +631,15 @@ pub fn report(res: &RunResult, out: &Path) -> String {
         let _ = if loaded.is_empty() {
             writeln!(
                 t,
-                "error: max force imbalance {worst:.2e} of the mean contact force over all converged steps (no step carries load; the absolute floor governs); time {total:.2} s in steps"
+                "error: max force imbalance {worst:.2e} of the mean contact force over all converged steps (none past a jamming onset: the absolute floor governs); time {total:.2} s in steps"
             )
         } else {
             writeln!(
                 t,
-                "error: max force imbalance {:.2e} of the mean contact force over the {} converged load-bearing steps (punch pressure at least {LOADED_FRACTION:.0e} of its largest), {worst:.2e} over all converged steps (the absolute floor governs those carrying almost no load); time {total:.2} s in steps",
+                "error: max force imbalance {:.2e} of the mean contact force over the {} converged steps from the jamming onset (step {}) on, {worst:.2e} over all converged steps (the absolute floor governs those carrying almost no load); time {total:.2} s in steps",
                 loaded.iter().copied().fold(0.0, f64::max),
-                loaded.len()
+                loaded.len(),
+                res.jamming_onset.unwrap_or_default()
             )
         };
     }

@@ -343,7 +343,7 @@ fn steps_without_time(path: &Path) -> Vec<Vec<String>> {
 #[test]
 fn the_report_gives_the_error_of_the_load_bearing_steps_apart() {
     // 50 spheres past jamming: the floppy steps meet the absolute floor of the tolerance,
-    // which is large against their round-off mean contact force; the loaded ones meet the
+    // which is large against their round-off mean contact force; the jammed ones meet the
     // relative tolerance (default 1e-8 of the mean contact force).
     let (o, dir) = run_config(&past_jamming(""));
     assert!(o.status.success(), "{}", stderr(&o));
@@ -358,7 +358,14 @@ fn the_report_gives_the_error_of_the_load_bearing_steps_apart() {
         .parse()
         .unwrap();
     let rows = steps_without_time(&dir.path().join("out").join("steps.csv"));
-    assert!(count > 0 && count < rows.len(), "{line}");
+    // From the onset on (the first step whose punch carries load above round-off).
+    let summary: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.path().join("out").join("summary.json")).unwrap(),
+    )
+    .unwrap();
+    let onset = summary["jamming_onset"]["step"].as_u64().unwrap() as usize;
+    assert!(onset > 1 && count == rows.len() + 1 - onset, "{line}");
+    assert!(line.contains(&format!("(step {onset})")), "{line}");
     assert!(loaded > 0.0 && loaded <= 1e-8, "{line}");
 }
 
