@@ -614,10 +614,15 @@ pub fn report(res: &RunResult, out: &Path) -> String {
         let worst = converged().map(|r| r.max_imbalance_rel).fold(0.0, f64::max);
         // Below the jamming onset the mean contact force is at round-off level and the
         // absolute floor of the tolerance governs, so the relative measure says little there.
-        let loaded: Vec<f64> = converged()
-            .filter(|r| res.jamming_onset.is_some_and(|s| r.step >= s))
-            .map(|r| r.max_imbalance_rel)
-            .collect();
+        // (onset step, converged steps from it on, their largest imbalance)
+        let from_onset = res.jamming_onset.and_then(|onset| {
+            let (n, m) = converged()
+                .filter(|r| r.step >= onset)
+                .fold((0, 0.0), |(n, m), r| {
+                    (n + 1, f64::max(m, r.max_imbalance_rel))
+                });
+            (n > 0).then_some((onset, n, m))
+        });
         let _ = writeln!(
             t,
             "final: rho {:.4}  Z {:.3}  Z(non-rattlers) {:.3}  punch {:.4e} Pa  die wall {:.4e} Pa",
@@ -628,19 +633,15 @@ pub fn report(res: &RunResult, out: &Path) -> String {
             last.die_wall_pressure_pa
         );
         let total: f64 = res.rows.iter().map(|r| r.wall_s).sum();
-        let _ = if loaded.is_empty() {
-            writeln!(
+        let _ = match from_onset {
+            Some((onset, n, loaded)) => writeln!(
+                t,
+                "error: max force imbalance {loaded:.2e} of the mean contact force over the {n} converged steps from the jamming onset (step {onset}) on, {worst:.2e} over all converged steps (the absolute floor governs those carrying almost no load); time {total:.2} s in steps"
+            ),
+            None => writeln!(
                 t,
                 "error: max force imbalance {worst:.2e} of the mean contact force over all converged steps (none past a jamming onset: the absolute floor governs); time {total:.2} s in steps"
-            )
-        } else {
-            writeln!(
-                t,
-                "error: max force imbalance {:.2e} of the mean contact force over the {} converged steps from the jamming onset (step {}) on, {worst:.2e} over all converged steps (the absolute floor governs those carrying almost no load); time {total:.2} s in steps",
-                loaded.iter().copied().fold(0.0, f64::max),
-                loaded.len(),
-                res.jamming_onset.unwrap_or_default()
-            )
+            ),
         };
     }
     if !s.unconverged_steps.is_empty() {
