@@ -54,6 +54,11 @@ pub struct StepRow {
     pub n_contacts_bottom: usize,
     /// Largest particle force imbalance over the mean contact force.
     pub max_imbalance_rel: f64,
+    /// Whether the relative tolerance set the imbalance the step's solve accepted (false
+    /// where the absolute floor did: below the jamming onset, where the mean contact force
+    /// is at round-off level; also in rows of checkpoints older than the column).
+    #[serde(default)]
+    pub relative_tolerance_governs: bool,
     /// |punch − bottom| over the punch force.
     pub punch_bottom_mismatch_rel: f64,
     /// Newton iterations spent on the step (all sub-steps).

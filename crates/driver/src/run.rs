@@ -450,6 +450,7 @@ pub fn run(
                 } else {
                     0.0
                 },
+                relative_tolerance_governs: sys.relative_tolerance_governs(),
                 punch_bottom_mismatch_rel: if fp > 0.0 { (fp - fb).abs() / fp } else { 0.0 },
                 newton_iters: rec.newton_iters,
                 substeps: rec.substeps,
@@ -614,15 +615,14 @@ pub fn report(res: &RunResult, out: &Path) -> String {
         let worst = converged().map(|r| r.max_imbalance_rel).fold(0.0, f64::max);
         // Below the jamming onset the mean contact force is at round-off level and the
         // absolute floor of the tolerance governs, so the relative measure says little there.
-        // (onset step, converged steps from it on, their largest imbalance)
-        let from_onset = res.jamming_onset.and_then(|onset| {
-            let (n, m) = converged()
-                .filter(|r| r.step >= onset)
-                .fold((0, 0.0), |(n, m), r| {
-                    (n + 1, f64::max(m, r.max_imbalance_rel))
-                });
-            (n > 0).then_some((onset, n, m))
-        });
+        // (first step the relative tolerance governs, converged such steps, their largest
+        // imbalance)
+        let relative = converged()
+            .filter(|r| r.relative_tolerance_governs)
+            .fold(None, |acc, r| {
+                let (first, n, m) = acc.unwrap_or((r.step, 0, 0.0));
+                Some((first, n + 1, f64::max(m, r.max_imbalance_rel)))
+            });
         let _ = writeln!(
             t,
             "final: rho {:.4}  Z {:.3}  Z(non-rattlers) {:.3}  punch {:.4e} Pa  die wall {:.4e} Pa",
@@ -633,14 +633,14 @@ pub fn report(res: &RunResult, out: &Path) -> String {
             last.die_wall_pressure_pa
         );
         let total: f64 = res.rows.iter().map(|r| r.wall_s).sum();
-        let _ = match from_onset {
-            Some((onset, n, loaded)) => writeln!(
+        let _ = match relative {
+            Some((first, n, loaded)) => writeln!(
                 t,
-                "error: max force imbalance {loaded:.2e} of the mean contact force over the {n} converged steps from the jamming onset (step {onset}) on, {worst:.2e} over all converged steps (the absolute floor governs those carrying almost no load); time {total:.2} s in steps"
+                "error: max force imbalance {loaded:.2e} of the mean contact force over the {n} converged steps where the relative tolerance governs (the first at step {first}), {worst:.2e} over all converged steps (the absolute floor governs those carrying almost no load); time {total:.2} s in steps"
             ),
             None => writeln!(
                 t,
-                "error: max force imbalance {worst:.2e} of the mean contact force over all converged steps (none past a jamming onset: the absolute floor governs); time {total:.2} s in steps"
+                "error: max force imbalance {worst:.2e} of the mean contact force over all converged steps (the absolute floor governs each: none carries load well above round-off); time {total:.2} s in steps"
             ),
         };
     }

@@ -261,7 +261,11 @@ fn a_time_limit_stops_the_run_with_its_converged_steps_kept() {
     let steps = std::fs::read_to_string(out.join("steps.csv")).unwrap();
     assert!(steps.starts_with("step,rho,"), "header even without rows");
     assert_eq!(steps.lines().count() as u64, 1 + done);
-    assert!(!steps.contains("NaN") && !steps.contains("false"));
+    assert!(!steps.contains("NaN"));
+    let mut rows = csv::Reader::from_path(out.join("steps.csv")).unwrap();
+    for r in rows.deserialize::<grainpress_driver::output::StepRow>() {
+        assert!(r.unwrap().converged, "only converged steps are kept");
+    }
     // Where the stopped step gave up: every sphere, with its net force.
     let u = std::fs::read_to_string(out.join("unconverged.csv")).unwrap();
     assert!(u.starts_with("x,y,z,r,fx,fy,fz,f\n"), "{u}");
@@ -357,16 +361,37 @@ fn the_report_gives_the_error_of_the_load_bearing_steps_apart() {
     let count: usize = words[words.iter().position(|w| *w == "converged").unwrap() - 1]
         .parse()
         .unwrap();
-    let rows = steps_without_time(&dir.path().join("out").join("steps.csv"));
-    // From the onset on (the first step whose punch carries load above round-off).
+    let mut rows = csv::Reader::from_path(dir.path().join("out").join("steps.csv")).unwrap();
+    let rows: Vec<grainpress_driver::output::StepRow> =
+        rows.deserialize().map(Result::unwrap).collect();
+    let relative: Vec<_> = rows
+        .iter()
+        .filter(|r| r.relative_tolerance_governs)
+        .collect();
+    // Both kinds of step, and the line counts and measures the relative ones only.
+    assert!(
+        !relative.is_empty() && relative.len() < rows.len(),
+        "{line}"
+    );
+    assert_eq!(count, relative.len(), "{line}");
+    assert!(
+        line.contains(&format!("(the first at step {})", relative[0].step)),
+        "{line}"
+    );
+    let largest = relative
+        .iter()
+        .map(|r| r.max_imbalance_rel)
+        .fold(0.0, f64::max);
+    assert_eq!(words[4], format!("{largest:.2e}"), "{line}");
+    // Where the relative tolerance governs a converged step, it holds.
+    assert!(loaded > 0.0 && loaded <= 1e-8, "{line}");
+    // The floppy steps before the onset are governed by the floor.
     let summary: serde_json::Value = serde_json::from_str(
         &std::fs::read_to_string(dir.path().join("out").join("summary.json")).unwrap(),
     )
     .unwrap();
     let onset = summary["jamming_onset"]["step"].as_u64().unwrap() as usize;
-    assert!(onset > 1 && count == rows.len() + 1 - onset, "{line}");
-    assert!(line.contains(&format!("(step {onset})")), "{line}");
-    assert!(loaded > 0.0 && loaded <= 1e-8, "{line}");
+    assert!(relative[0].step >= onset, "{line}");
 }
 
 #[test]

@@ -652,6 +652,18 @@ impl System {
             .collect()
     }
 
+    /// Whether the relative part of the tolerance sets the imbalance the solver accepts at
+    /// the current positions (its fraction of the mean contact force, against the absolute
+    /// floor). Below the jamming onset the mean contact force is at round-off level and the
+    /// floor does: there the imbalance over the mean force may exceed the relative tolerance.
+    pub fn relative_tolerance_governs(&self) -> bool {
+        let u = self.positions(false);
+        let mut r = vec![0.0; u.len()];
+        let mut p = EquilibriumProblem::new(self, false);
+        let (_, force_sum, closed, _) = p.assemble(&u, &mut r, None, self.config.tangent, None);
+        p.accepted(force_sum, closed).2
+    }
+
     /// The closed contacts at the current positions.
     pub fn contact_states(&self) -> Vec<ContactState> {
         let law = self.law.as_ref();
@@ -731,6 +743,22 @@ impl<'a> EquilibriumProblem<'a> {
 }
 
 impl EquilibriumProblem<'_> {
+    /// From the summed force of the `closed` contacts: their mean force, the imbalance the
+    /// tolerance accepts, and whether its relative part sets it (else the absolute floor).
+    fn accepted(&self, force_sum: Real, closed: usize) -> (Real, Real, bool) {
+        let mean = if closed > 0 {
+            force_sum / closed as Real
+        } else {
+            0.0
+        };
+        let relative = self.sys.config.tolerance.relative * mean;
+        (
+            mean,
+            relative.max(self.force_floor),
+            relative >= self.force_floor,
+        )
+    }
+
     /// The coupled layout, unless the system has none or its gammas are held fixed.
     fn coupled(&self) -> Option<&NonlocalLayout> {
         self.sys.nonlocal.as_ref().filter(|_| !self.frozen)
@@ -888,13 +916,7 @@ impl EquilibriumProblem<'_> {
             .chunks(3)
             .map(|c| (c[0] * c[0] + c[1] * c[1] + c[2] * c[2]).sqrt())
             .fold(0.0, Real::max);
-        let mean = if closed > 0 {
-            force_sum / closed as Real
-        } else {
-            0.0
-        };
-        let relative = s.config.tolerance.relative * mean;
-        let tol = relative.max(self.force_floor);
+        let (mean, tol, _) = self.accepted(force_sum, closed);
         (
             Evaluation {
                 energy,
