@@ -363,6 +363,10 @@ pub fn run(
             .expect("valid template")
             .progress_chars("=> "),
     );
+    // The clock goes on through a step that takes an hour (a large bed at its onset).
+    if progress {
+        bar.enable_steady_tick(std::time::Duration::from_secs(1));
+    }
 
     let (mut rows, mut steps, mut dists, mut jam, resume) = match checkpoint {
         Some(c) => {
@@ -491,11 +495,14 @@ pub fn run(
             };
             out.write_json(CHECKPOINT, &checkpoint)
                 .map_err(|e| LoadingError::Observer(e.to_string()))?;
-            bar.set_message(format!(
-                "rho {:.3}  Z {:.2}  newton {}",
-                rec.rho, z.z_mech, rec.newton_iters
-            ));
             bar.inc(1);
+            bar.set_message(format!(
+                "rho {:.3}  Z {:.2}  newton {}  | step {} under way",
+                rec.rho,
+                z.z_mech,
+                rec.newton_iters,
+                (rec.step + 1).min(protocol.steps)
+            ));
             output_s += t_out.elapsed().as_secs_f64();
             t_step = Instant::now();
             Ok(())

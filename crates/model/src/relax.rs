@@ -61,7 +61,7 @@ impl Default for RelaxConfig {
     }
 }
 
-/// Iterations between two progress reports in the log (debug level).
+/// Iterations between two progress reports in the log (info level, with the load step).
 const PROGRESS_EVERY: usize = 10_000;
 
 /// Iterations between two evaluations of the convergence measure.
@@ -207,7 +207,9 @@ impl Fire {
                 let progressed = m < self.window_start + window
                     || self.errors[m] < cfg.min_reduction * self.errors[m - window];
                 if self.iterations.is_multiple_of(PROGRESS_EVERY) {
-                    tracing::debug!(
+                    // At the level of the run log: a step at the onset of a large bed takes
+                    // hours, and this is its sign of progress.
+                    tracing::info!(
                         iteration = self.iterations,
                         error = self.errors[m],
                         ratio,
