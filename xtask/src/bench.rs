@@ -220,6 +220,7 @@ pub fn record(run: &Run<'_>, out: &Path) -> Result<(Value, String)> {
         "relax_iters_in_run": count("relax_iters_total").saturating_sub(from_relax),
         "stopped": p["stopped"],
         "jamming_onset": summary["jamming_onset"],
+        "accuracy": summary["accuracy"],
         "phases_s": {
             "packing": t["packing_s"],
             "neighbour_search": t["neighbour_s"],

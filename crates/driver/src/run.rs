@@ -130,6 +130,7 @@ struct Summary<'a> {
     jamming_onset: Option<JamOnset>,
     steps: &'a [StepSummary],
     timing: &'a Timing,
+    accuracy: Accuracy,
     linear: &'a LinearCounters,
     neighbour_builds: u64,
     peak_rss_bytes: u64,
@@ -139,6 +140,49 @@ struct Summary<'a> {
 struct JamOnset {
     step: usize,
     rho: Real,
+}
+
+/// A run's error against its run time, as its report gives it: the largest force imbalance
+/// over the mean contact force, over the steps where the relative tolerance governs (the
+/// load-bearing ones) and over all, beside the seconds spent in load steps.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct Accuracy {
+    /// Converged steps where the relative tolerance governs.
+    pub relative_steps: usize,
+    /// The first of them.
+    pub first_relative_step: Option<usize>,
+    /// Their largest imbalance over the mean contact force.
+    pub max_imbalance_rel: Option<Real>,
+    /// The largest over all converged steps (the absolute floor governs those carrying
+    /// almost no load, so this one may be of order one).
+    pub max_imbalance_rel_all: Real,
+    /// The largest over the steps accepted without converging (`unconverged = "accept"`).
+    pub max_imbalance_rel_unconverged: Option<Real>,
+    /// Wall time of the load steps, seconds.
+    pub steps_s: Real,
+}
+
+impl Accuracy {
+    /// From the rows of steps.csv.
+    pub fn of(rows: &[StepRow]) -> Self {
+        let mut a = Self::default();
+        for r in rows {
+            a.steps_s += r.wall_s;
+            if !r.converged {
+                let m = a.max_imbalance_rel_unconverged.unwrap_or(0.0);
+                a.max_imbalance_rel_unconverged = Some(m.max(r.max_imbalance_rel));
+                continue;
+            }
+            a.max_imbalance_rel_all = a.max_imbalance_rel_all.max(r.max_imbalance_rel);
+            if r.relative_tolerance_governs {
+                a.relative_steps += 1;
+                a.first_relative_step.get_or_insert(r.step);
+                let m = a.max_imbalance_rel.unwrap_or(0.0);
+                a.max_imbalance_rel = Some(m.max(r.max_imbalance_rel));
+            }
+        }
+        a
+    }
 }
 
 /// What a run produced.
@@ -154,6 +198,8 @@ pub struct RunResult {
     /// The step of the jamming onset (the first whose punch carries load well above the
     /// force floor), if the run reached it.
     pub jamming_onset: Option<usize>,
+    /// Its error against its run time.
+    pub accuracy: Accuracy,
 }
 
 /// How a run is carried out, beside its config.
@@ -561,6 +607,7 @@ pub fn run(
     timing.output_s = output_s;
     timing.total_s = t_all.elapsed().as_secs_f64();
     let (linear_solver, linear) = (linear.names(), linear.counters());
+    let accuracy = Accuracy::of(&rows);
     let s = Summary {
         grainpress_version: env!("CARGO_PKG_VERSION"),
         config_origin: origin,
@@ -574,6 +621,7 @@ pub fn run(
         jamming_onset: jam,
         steps: &steps,
         timing: &timing,
+        accuracy,
         linear: &linear,
         neighbour_builds: c.neighbour_builds,
         peak_rss_bytes: peak_rss_bytes(),
@@ -585,6 +633,7 @@ pub fn run(
         linear_solver,
         linear,
         jamming_onset: jam.map(|j| j.step),
+        accuracy,
     })
 }
 
@@ -618,18 +667,8 @@ pub fn report(res: &RunResult, out: &Path) -> String {
         s.steps_done, s.steps, s.newton_iters_total, s.relax_iters_total, s.cutbacks
     );
     if let Some(last) = res.rows.last() {
-        let converged = || res.rows.iter().filter(|r| r.converged);
-        let worst = converged().map(|r| r.max_imbalance_rel).fold(0.0, f64::max);
-        // Below the jamming onset the mean contact force is at round-off level and the
-        // absolute floor of the tolerance governs, so the relative measure says little there.
-        // (first step the relative tolerance governs, converged such steps, their largest
-        // imbalance)
-        let relative = converged()
-            .filter(|r| r.relative_tolerance_governs)
-            .fold(None, |acc, r| {
-                let (first, n, m) = acc.unwrap_or((r.step, 0, 0.0));
-                Some((first, n + 1, f64::max(m, r.max_imbalance_rel)))
-            });
+        let acc = &res.accuracy;
+        let worst = acc.max_imbalance_rel_all;
         let _ = writeln!(
             t,
             "final: rho {:.4}  Z {:.3}  Z(non-rattlers) {:.3}  punch {:.4e} Pa  die wall {:.4e} Pa",
@@ -639,7 +678,13 @@ pub fn report(res: &RunResult, out: &Path) -> String {
             last.punch_pressure_pa,
             last.die_wall_pressure_pa
         );
-        let total: f64 = res.rows.iter().map(|r| r.wall_s).sum();
+        let total = acc.steps_s;
+        // Below the jamming onset the mean contact force is at round-off level and the
+        // absolute floor of the tolerance governs, so the relative measure says little there.
+        let relative = acc
+            .max_imbalance_rel
+            .zip(acc.first_relative_step)
+            .map(|(m, first)| (first, acc.relative_steps, m));
         let _ = match relative {
             Some((first, n, loaded)) => writeln!(
                 t,
@@ -652,12 +697,7 @@ pub fn report(res: &RunResult, out: &Path) -> String {
         };
     }
     if !s.unconverged_steps.is_empty() {
-        let worst = res
-            .rows
-            .iter()
-            .filter(|r| !r.converged)
-            .map(|r| r.max_imbalance_rel)
-            .fold(0.0, f64::max);
+        let worst = res.accuracy.max_imbalance_rel_unconverged.unwrap_or(0.0);
         let _ = writeln!(
             t,
             "not converged: {} steps accepted without reaching the tolerance (unconverged = \"accept\"): {}; largest imbalance {worst:.2e} of the mean contact force there; steps.csv marks them converged = false",
@@ -696,4 +736,53 @@ pub fn report(res: &RunResult, out: &Path) -> String {
     }
     let _ = writeln!(t, "outputs in {}", out.display());
     t
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn row(step: usize, imbalance: Real, converged: bool, relative: bool) -> StepRow {
+        StepRow {
+            step,
+            max_imbalance_rel: imbalance,
+            converged,
+            relative_tolerance_governs: relative,
+            wall_s: 0.5,
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn the_accuracy_keeps_the_load_bearing_floppy_and_unconverged_steps_apart() {
+        let rows = [
+            row(1, 0.9, true, false),
+            row(2, 0.4, true, false),
+            row(3, 3e-9, true, true),
+            row(4, 2e-2, false, true),
+            row(5, 7e-9, true, true),
+        ];
+        let a = Accuracy::of(&rows);
+        assert_eq!(
+            a,
+            Accuracy {
+                relative_steps: 2,
+                first_relative_step: Some(3),
+                max_imbalance_rel: Some(7e-9),
+                max_imbalance_rel_all: 0.9,
+                max_imbalance_rel_unconverged: Some(2e-2),
+                steps_s: 2.5,
+            }
+        );
+        let floppy = Accuracy::of(&rows[..2]);
+        assert_eq!(
+            (
+                floppy.relative_steps,
+                floppy.max_imbalance_rel,
+                floppy.first_relative_step
+            ),
+            (0, None, None)
+        );
+        assert_eq!(floppy.max_imbalance_rel_unconverged, None);
+    }
 }

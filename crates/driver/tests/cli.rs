@@ -392,6 +392,20 @@ fn the_report_gives_the_error_of_the_load_bearing_steps_apart() {
     .unwrap();
     let onset = summary["jamming_onset"]["step"].as_u64().unwrap() as usize;
     assert!(relative[0].step >= onset, "{line}");
+    // summary.json holds the same figures.
+    let acc = &summary["accuracy"];
+    assert_eq!(acc["relative_steps"].as_u64(), Some(count as u64), "{acc}");
+    assert_eq!(
+        acc["first_relative_step"].as_u64(),
+        Some(relative[0].step as u64)
+    );
+    assert_eq!(acc["max_imbalance_rel"].as_f64(), Some(largest), "{acc}");
+    assert!(
+        acc["max_imbalance_rel_all"].as_f64().unwrap() >= largest,
+        "{acc}"
+    );
+    assert!(acc["max_imbalance_rel_unconverged"].is_null(), "{acc}");
+    assert!(acc["steps_s"].as_f64().unwrap() > 0.0, "{acc}");
 }
 
 #[test]
