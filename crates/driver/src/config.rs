@@ -6,7 +6,7 @@
 //! [law.hertz]          # any registered law: `grainpress laws list`
 //! [protocol.die]       # steps, rho_end, max_cuts
 //! [solver]             # tolerance, neighbour_margin, max_iterations, linear
-//! [output]             # distributions_every, bin_width
+//! [output]             # distributions_every, bin_width, vtk
 //! ```
 //!
 //! Every section rejects unknown fields; every error names the file, the field and the value.
@@ -237,6 +237,9 @@ pub struct OutputSection {
     pub distributions_every: usize,
     /// Histogram bin width, in units of the mean.
     pub bin_width: Real,
+    /// Also write ParaView files (`vtk/`: the spheres and the force network, VTK XML
+    /// PolyData) at the steps the distributions are written.
+    pub vtk: bool,
 }
 
 impl Default for OutputSection {
@@ -244,6 +247,7 @@ impl Default for OutputSection {
         Self {
             distributions_every: 1,
             bin_width: 0.1,
+            vtk: false,
         }
     }
 }

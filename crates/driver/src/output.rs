@@ -226,6 +226,119 @@ impl OutputDir {
     }
 }
 
+/// The ParaView files of one load step, in `vtk/` (VTK XML PolyData, binary):
+/// - `particles_<step>.vtp`: the sphere centres as vertices, with `radius` (m), `contacts`
+///   (force-carrying contacts, walls included) and `force_sum` (the summed normal forces on
+///   the sphere, N); glyph them as spheres scaled by `radius`;
+/// - `contacts_<step>.vtp`: each force-carrying particle pair as a line between the centres,
+///   with `force` (N), `contact_radius` (m), `overlap` (m) and `gamma` (m), the force network.
+///
+/// ParaView opens each series as one time series (files named by step).
+pub fn vtk_step_names(step: usize) -> [String; 2] {
+    [
+        format!("vtk/particles_{step:04}.vtp"),
+        format!("vtk/contacts_{step:04}.vtp"),
+    ]
+}
+
+impl OutputDir {
+    /// Writes the [`vtk_step_names`] files of `step`: the contacts whose force exceeds
+    /// `floor` (newtons) are the force-carrying ones.
+    pub fn write_vtk_step(
+        &self,
+        step: usize,
+        centers: &[Vec3],
+        radii: &[f64],
+        contacts: &[ContactState],
+        floor: f64,
+    ) -> Result<()> {
+        use vtkio::model::{
+            Attribute, Attributes, ByteOrder, DataSet, PolyDataPiece, Version, VertexNumbers, Vtk,
+        };
+        let loaded: Vec<&ContactState> = contacts.iter().filter(|c| c.force > floor).collect();
+        let n = centers.len();
+        let mut count = vec![0u32; n];
+        let mut force_sum = vec![0.0f64; n];
+        for c in &loaded {
+            count[c.i as usize] += 1;
+            force_sum[c.i as usize] += c.force;
+            if let Other::Particle(j) = c.other {
+                count[j as usize] += 1;
+                force_sum[j as usize] += c.force;
+            }
+        }
+        let points: Vec<f64> = centers.iter().flat_map(|x| [x.x, x.y, x.z]).collect();
+        let file = |title: &str, piece: PolyDataPiece| Vtk {
+            version: Version::new_xml(1, 0),
+            title: title.to_string(),
+            byte_order: ByteOrder::LittleEndian,
+            data: DataSet::inline(piece),
+            file_path: None,
+        };
+        let particles = file(
+            &format!("grainpress spheres, load step {step}"),
+            PolyDataPiece {
+                points: points.clone().into(),
+                verts: Some(VertexNumbers::XML {
+                    connectivity: (0..n as u64).collect(),
+                    offsets: (1..=n as u64).collect(),
+                }),
+                data: Attributes {
+                    point: vec![
+                        Attribute::scalars("radius", 1).with_data(radii.to_vec()),
+                        Attribute::scalars("contacts", 1).with_data(count),
+                        Attribute::scalars("force_sum", 1).with_data(force_sum),
+                    ],
+                    cell: vec![],
+                },
+                ..Default::default()
+            },
+        );
+        let pairs: Vec<&&ContactState> = loaded
+            .iter()
+            .filter(|c| matches!(c.other, Other::Particle(_)))
+            .collect();
+        let connectivity: Vec<u64> = pairs
+            .iter()
+            .flat_map(|c| match c.other {
+                Other::Particle(j) => [u64::from(c.i), u64::from(j)],
+                Other::Wall(_) => unreachable!("particle pairs only"),
+            })
+            .collect();
+        let cell = |name: &str, f: fn(&ContactState) -> f64| {
+            Attribute::scalars(name, 1).with_data(pairs.iter().map(|c| f(c)).collect::<Vec<f64>>())
+        };
+        let network = file(
+            &format!("grainpress force network, load step {step}"),
+            PolyDataPiece {
+                points: points.into(),
+                lines: Some(VertexNumbers::XML {
+                    connectivity,
+                    offsets: (1..=pairs.len() as u64).map(|k| 2 * k).collect(),
+                }),
+                data: Attributes {
+                    point: vec![],
+                    cell: vec![
+                        cell("force", |c| c.force),
+                        cell("contact_radius", |c| c.radius),
+                        cell("overlap", |c| c.overlap),
+                        cell("gamma", |c| c.gamma),
+                    ],
+                },
+                ..Default::default()
+            },
+        );
+        let [p, c] = vtk_step_names(step);
+        for (name, vtk) in [(p, particles), (c, network)] {
+            write_atomic(&self.path(&name), |w| {
+                vtk.write_xml(w)
+                    .map_err(|e| std::io::Error::other(e.to_string()))
+            })?;
+        }
+        Ok(())
+    }
+}
+
 /// Peak resident memory of this process in bytes (Linux; 0 where unknown).
 pub fn peak_rss_bytes() -> u64 {
     std::fs::read_to_string("/proc/self/status")

@@ -524,6 +524,16 @@ pub fn run(
                     rec.step,
                     contact_distributions(&WALL_NAMES, &sys.scene.radii, &states, force_floor, bin),
                 ));
+                if cfg.output.vtk {
+                    out.write_vtk_step(
+                        rec.step,
+                        &sys.scene.centers,
+                        &sys.scene.radii,
+                        &states,
+                        force_floor,
+                    )
+                    .map_err(|e| LoadingError::Observer(e.to_string()))?;
+                }
             }
             out.write_csv("steps.csv", &rows)
                 .map_err(|e| LoadingError::Observer(e.to_string()))?;

@@ -635,3 +635,84 @@ fn accepted_unconverged_steps_are_flagged_and_the_run_goes_on_to_the_jammed_bran
         std::fs::read(resumed.join("final.csv")).unwrap()
     );
 }
+
+/// The single piece of a `.vtp` file written by the run.
+fn vtp_piece(path: &Path) -> vtkio::model::PolyDataPiece {
+    use vtkio::model::{DataSet, Vtk};
+    let vtk = Vtk::import(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let DataSet::PolyData { pieces, .. } = vtk.data else {
+        panic!("{}: not PolyData", path.display())
+    };
+    assert_eq!(pieces.len(), 1);
+    pieces
+        .into_iter()
+        .next()
+        .unwrap()
+        .into_loaded_piece_data(None)
+        .unwrap()
+}
+
+/// The named data array of `attributes` as f64.
+fn vtk_array(attributes: &[vtkio::model::Attribute], name: &str) -> Vec<f64> {
+    use vtkio::model::Attribute;
+    let a = attributes
+        .iter()
+        .find(|a| a.name() == name)
+        .unwrap_or_else(|| panic!("no array {name}"));
+    let Attribute::DataArray(d) = a else {
+        panic!("{name}: not a data array")
+    };
+    d.data.cast_into::<f64>().unwrap()
+}
+
+#[test]
+fn paraview_files_hold_the_spheres_and_the_force_network_of_the_contacts_csv() {
+    let text = format!(
+        "{}\n[output]\nvtk = true\ndistributions_every = 4\n",
+        past_jamming("")
+    );
+    let (o, dir) = run_config(&text);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = dir.path().join("out");
+    // At the distribution steps only.
+    assert!(out.join("vtk/particles_0004.vtp").is_file());
+    assert!(!out.join("vtk/particles_0005.vtp").exists());
+    let particles = vtp_piece(&out.join("vtk/particles_0016.vtp"));
+    assert_eq!(particles.num_points(), 50);
+    let radius = vtk_array(&particles.data.point, "radius");
+    assert!(radius.iter().all(|&r| r == 1.25e-4), "{radius:?}");
+    let points = particles.points.cast_into::<f64>().unwrap();
+    let network = vtp_piece(&out.join("vtk/contacts_0016.vtp"));
+    assert_eq!(network.points.cast_into::<f64>().unwrap(), points);
+    let Some(vtkio::model::VertexNumbers::XML { connectivity, .. }) = &network.lines else {
+        panic!("no lines")
+    };
+    let force = vtk_array(&network.data.cell, "force");
+    assert_eq!(connectivity.len(), 2 * force.len());
+    assert!(!force.is_empty());
+    // Every line is a particle pair of contacts.csv (the final state), with its force.
+    let contacts = std::fs::read_to_string(out.join("contacts.csv")).unwrap();
+    let pairs: std::collections::HashMap<(u64, u64), f64> = contacts
+        .lines()
+        .skip(1)
+        .filter(|l| l.split(',').nth(2) == Some("pp"))
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            (
+                (f[0].parse().unwrap(), f[1].parse().unwrap()),
+                f[3].parse().unwrap(),
+            )
+        })
+        .collect();
+    for (k, ij) in connectivity.chunks(2).enumerate() {
+        assert_eq!(
+            pairs.get(&(ij[0], ij[1])),
+            Some(&force[k]),
+            "line {k}: {ij:?}"
+        );
+    }
+    // The spheres' summed forces hold each line's force twice.
+    let sums = vtk_array(&particles.data.point, "force_sum");
+    let (s, lines) = (sums.iter().sum::<f64>(), force.iter().sum::<f64>());
+    assert!(s >= 2.0 * lines * (1.0 - 1e-12), "{s} against {lines}");
+}
