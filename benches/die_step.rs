@@ -28,20 +28,29 @@ use grainpress_loading::die::{self, Leg};
 use grainpress_model::{Scene, System};
 use grainpress_solver::Problem;
 
-/// The load step the bed is balanced at, and the one benchmarked after it.
-const BALANCED: usize = 80;
+/// The load step the bed is balanced at, and the one benchmarked after it: step 80 under
+/// `cargo bench`; as the test suite runs each benchmark once to see it works (without
+/// `--bench`), step 10 of the floppy bed, in a second instead of the jammed bed's ten.
+fn balanced() -> usize {
+    if std::env::args().any(|a| a == "--bench") {
+        80
+    } else {
+        10
+    }
+}
 
-/// The config and the checkpoint of its step [`BALANCED`].
+/// The config and the checkpoint of its step [`balanced`].
 fn jammed_bed() -> (RunConfig, Checkpoint) {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/die-1000-hertz.toml");
     let text = std::fs::read_to_string(&path).expect("configs/die-1000-hertz.toml");
     let cfg = parse(&text, "die-1000-hertz.toml").expect("valid config");
     let dir = tempfile::tempdir().expect("temp dir");
     let options = RunOptions {
-        stop_after: Some(BALANCED),
+        stop_after: Some(balanced()),
         ..Default::default()
     };
-    run(&cfg, "die-1000-hertz.toml", dir.path(), dir.path(), options).expect("run to step 80");
+    run(&cfg, "die-1000-hertz.toml", dir.path(), dir.path(), options)
+        .expect("run to the balanced step");
     let ck = Checkpoint::read(
         &dir.path().join("checkpoint.json"),
         &cfg,
@@ -119,13 +128,13 @@ fn bench(c: &mut Criterion) {
             system.restore_state(&ck.state);
             let leg = Leg {
                 resume: Some(ck.resume.clone()),
-                last_step: Some(BALANCED + 1),
+                last_step: Some(balanced() + 1),
             };
             let summary = die::run(protocol, &mut system, &newton, &mut linear, leg, |_, _| {
                 Ok(())
             })
             .expect("step 81");
-            assert_eq!(summary.steps_done, BALANCED + 1, "{:?}", summary.stopped);
+            assert_eq!(summary.steps_done, balanced() + 1, "{:?}", summary.stopped);
             summary.relax_iters_total
         })
     });
