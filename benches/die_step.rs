@@ -25,7 +25,7 @@ use grainpress_driver::config::{Protocol, RunConfig, parse};
 use grainpress_driver::run::{Checkpoint, RunOptions, run};
 use grainpress_law_hertz::Hertz;
 use grainpress_loading::die::{self, Leg};
-use grainpress_model::{Scene, System};
+use grainpress_model::System;
 use grainpress_solver::Problem;
 
 /// The load step the bed is balanced at, and the one benchmarked after it: step 80 under
@@ -62,19 +62,7 @@ fn jammed_bed() -> (RunConfig, Checkpoint) {
 
 /// The system of `cfg` restored from `ck`.
 fn system(cfg: &RunConfig, ck: &Checkpoint) -> System {
-    let n = ck.radii.len();
-    let scene = die::die_scene(
-        Scene {
-            centers: ck.state.centers.clone(),
-            radii: ck.radii.clone(),
-            materials: vec![cfg.material; n],
-            walls: vec![],
-        },
-        ck.die_radius_m,
-    );
-    let mut system = System::new(scene, cfg.law.build().expect("law"), cfg.solver.system());
-    system.restore_state(&ck.state);
-    system
+    ck.system(cfg).expect("system")
 }
 
 fn bench(c: &mut Criterion) {

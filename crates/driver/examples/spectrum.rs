@@ -25,7 +25,6 @@
 use faer::{Mat, Side};
 use grainpress_driver::config::parse;
 use grainpress_driver::run::Checkpoint;
-use grainpress_model::{Scene, System};
 use grainpress_solver::Problem;
 
 fn main() -> anyhow::Result<()> {
@@ -35,18 +34,8 @@ fn main() -> anyhow::Result<()> {
     };
     let cfg = parse(&std::fs::read_to_string(config)?, config)?;
     let ck = Checkpoint::read(checkpoint.as_ref(), &cfg, config)?;
+    let system = ck.system(&cfg)?;
     let n = ck.radii.len();
-    let scene = grainpress_loading::die::die_scene(
-        Scene {
-            centers: ck.state.centers.clone(),
-            radii: ck.radii.clone(),
-            materials: vec![cfg.material; n],
-            walls: vec![],
-        },
-        ck.die_radius_m,
-    );
-    let mut system = System::new(scene, cfg.law.build()?, cfg.solver.system());
-    system.restore_state(&ck.state);
     let mut problem = system.problem();
     anyhow::ensure!(
         problem.symmetric(),

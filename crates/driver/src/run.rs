@@ -273,7 +273,35 @@ fn load_path(section: &serde_json::Value) -> serde_json::Value {
     v
 }
 
+/// The die scene of `bed`, its spheres of the material of `cfg`.
+fn die_scene(cfg: &RunConfig, bed: Bed) -> Scene {
+    let n = bed.centers.len();
+    die::die_scene(
+        Scene {
+            centers: bed.centers,
+            radii: bed.radii,
+            materials: vec![cfg.material; n],
+            walls: vec![],
+        },
+        bed.die_radius,
+    )
+}
+
 impl Checkpoint {
+    /// The system of `cfg` (law, material, solver settings) in this checkpoint's state, as a
+    /// resumed run starts from it (for tools that take one step or one matrix apart).
+    pub fn system(&self, cfg: &RunConfig) -> Result<System> {
+        let bed = Bed {
+            centers: self.state.centers.clone(),
+            radii: self.radii.clone(),
+            die_radius: self.die_radius_m,
+        };
+        let law = cfg.law.build()?;
+        let mut system = System::new(die_scene(cfg, bed), law, cfg.solver.system());
+        system.restore_state(&self.state);
+        Ok(system)
+    }
+
     /// Reads a checkpoint and checks it against the config of the resumed run.
     pub fn read(path: &Path, cfg: &RunConfig, origin: &str) -> Result<Self> {
         let text = std::fs::read_to_string(path)
@@ -360,15 +388,8 @@ pub fn run(
     anyhow::ensure!(n > 0, "{origin}: the bed holds no sphere");
     tracing::info!(n, die_radius = bed.die_radius, "bed ready");
 
-    let scene = die::die_scene(
-        Scene {
-            centers: bed.centers,
-            radii: bed.radii,
-            materials: vec![cfg.material; n],
-            walls: vec![],
-        },
-        bed.die_radius,
-    );
+    let rd = bed.die_radius;
+    let scene = die_scene(cfg, bed);
     let law = cfg
         .law
         .build()
@@ -397,7 +418,6 @@ pub fn run(
     let force_floor = cfg.solver.tolerance.absolute * system.scene.force_scale();
     // Jamming onset: the first step the protocol also counts as loaded.
     let jam_threshold = die::LOADED_OVER_FLOOR * force_floor;
-    let rd = bed.die_radius;
 
     let bar = if progress {
         ProgressBar::new(protocol.steps as u64)
