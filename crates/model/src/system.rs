@@ -128,6 +128,10 @@ pub struct System {
     nonlocal: Option<NonlocalLayout>,
     /// Gamma of each candidate contact (per-particle laws only), aligned with the list.
     gammas: Vec<Real>,
+    /// The state the last solve left (or the one built or restored) carried no load above
+    /// the force floor: the bed is below jamming. A function of the state, so a resumed run
+    /// sees what the uninterrupted one saw.
+    unloaded: bool,
     /// Work counters.
     pub counters: SystemCounters,
 }
@@ -186,9 +190,11 @@ impl System {
             layout: std::cell::OnceCell::new(),
             nonlocal: None,
             gammas: Vec::new(),
+            unloaded: true,
             counters: SystemCounters::default(),
         };
         s.rebuild();
+        s.unloaded = !s.relative_tolerance_governs();
         s
     }
 
@@ -226,6 +232,7 @@ impl System {
             self.rebuild();
         }
         self.set_gammas(&state.gammas);
+        self.unloaded = !self.relative_tolerance_governs();
     }
 
     fn set_gammas(&mut self, by_contact: &[(u32, Other, Real)]) {
@@ -357,6 +364,7 @@ impl System {
             report.outcome.errors.push(e);
             report.outcome.residual_norms.push(norm);
         }
+        self.unloaded = !self.relative_tolerance_governs();
         report
     }
 
@@ -377,7 +385,16 @@ impl System {
         let (mut rebuilds, mut all_rebuilds) = (0, 0);
         let mut iterations = 0;
         self.refresh_contacts();
-        let mut relax_iterations = self.relax(&mut all_rebuilds, newton.deadline);
+        // Below jamming (the bed's last balanced state carried no load above the force
+        // floor), a per-particle law's nonlocal terms are far below the floor too: the
+        // positions relax first with the gammas held, at a pairwise law's cost per
+        // iteration, and the coupled relaxation goes on from there.
+        let mut relax_iterations = if self.nonlocal.is_some() && self.unloaded {
+            self.relax_with(&mut all_rebuilds, newton.deadline, true)
+        } else {
+            0
+        };
+        relax_iterations += self.relax(&mut all_rebuilds, newton.deadline);
         self.note(best, self.measure_now().0);
         // The run's time budget, checked after each relaxation (Newton checks it itself).
         let time_up = |sys: &Self, iterations, rebuilds, relax_iterations| {
@@ -557,6 +574,13 @@ impl System {
     /// fixed gammas with gamma updates, a staggered scheme, diverges at the jamming onset:
     /// near-floppy modes amplify every gamma update into large moves.)
     fn relax(&mut self, rebuilds: &mut usize, deadline: Option<Instant>) -> usize {
+        self.relax_with(rebuilds, deadline, false)
+    }
+
+    /// [`System::relax`], or with `frozen` the positions alone with the gammas of a
+    /// per-particle law held at their values: the pairwise problem on raised overlaps, whose
+    /// iterations and checks cost a pairwise law's.
+    fn relax_with(&mut self, rebuilds: &mut usize, deadline: Option<Instant>, frozen: bool) -> usize {
         let cfg = self.config.relax;
         if !self.relaxes() {
             return 0;
@@ -564,27 +588,37 @@ impl System {
         let t = Instant::now();
         let n3 = 3 * self.scene.len();
         let kappa = self.kappa();
-        let check_every = match self.nonlocal {
-            Some(_) => COUPLED_CHECK_EVERY,
-            None => CHECK_EVERY,
+        let coupled = self.nonlocal.is_some() && !frozen;
+        let check_every = if coupled {
+            COUPLED_CHECK_EVERY
+        } else {
+            CHECK_EVERY
         };
         let mut fire = Fire::new(self.scene.len());
         let mut weights = GammaWeights::default();
-        let mut gammas = std::mem::take(&mut self.gammas);
+        // Held gammas stay in the system, where the frozen problem reads them; FIRE raises
+        // the overlaps by a copy.
+        let mut gammas = if frozen {
+            self.gammas.clone()
+        } else {
+            std::mem::take(&mut self.gammas)
+        };
         loop {
             let mut centers = self.scene.centers.clone();
             let trust = STEP_LIMIT_OF_MARGIN * self.list.margin();
-            let mut u = vec![0.0; n3 + gammas.len()];
+            let mut u = vec![0.0; n3 + if coupled { gammas.len() } else { 0 }];
             let mut r = vec![0.0; u.len()];
             let stop = {
-                let mut p = EquilibriumProblem::new(self, false);
+                let mut p = EquilibriumProblem::new(self, frozen);
                 let mut error = |c: &[Vec3], g: &mut [Real], w: &mut GammaWeights| {
                     for (k, x) in c.iter().enumerate() {
                         u[3 * k..3 * k + 3].copy_from_slice(x.as_slice());
                     }
-                    u[n3..].copy_from_slice(g);
+                    if coupled {
+                        u[n3..].copy_from_slice(g);
+                    }
                     let (e, ratio) = p.measure_with(&u, &mut r, w);
-                    if e.error > 1.0 {
+                    if coupled && e.error > 1.0 {
                         // r = kappa (gamma - rhs of (2b)).
                         for (gi, ri) in g.iter_mut().zip(&r[n3..]) {
                             *gi -= ri / kappa;
@@ -612,12 +646,19 @@ impl System {
             if stop != Stop::Stale {
                 break;
             }
-            self.gammas = gammas;
-            self.rebuild();
-            gammas = std::mem::take(&mut self.gammas);
+            if frozen {
+                self.rebuild();
+                gammas = self.gammas.clone();
+            } else {
+                self.gammas = gammas;
+                self.rebuild();
+                gammas = std::mem::take(&mut self.gammas);
+            }
             *rebuilds += 1;
         }
-        self.gammas = gammas;
+        if !frozen {
+            self.gammas = gammas;
+        }
         tracing::debug!(
             iterations = fire.iterations,
             uphill = fire.uphill,
