@@ -716,3 +716,52 @@ fn paraview_files_hold_the_spheres_and_the_force_network_of_the_contacts_csv() {
     let (s, lines) = (sums.iter().sum::<f64>(), force.iter().sum::<f64>());
     assert!(s >= 2.0 * lines * (1.0 - 1e-12), "{s} against {lines}");
 }
+
+#[test]
+fn a_nonlocal_run_resumed_at_its_first_loaded_step_repeats_the_uninterrupted_run_exactly() {
+    // Below jamming the nonlocal law's solves relax the positions with the gammas held
+    // first, a choice made from the state the last solve left: a run resumed from the first
+    // loaded step must not make it where the uninterrupted run did not.
+    let cfg_text = past_jamming("").replace("[law.hertz]", "[law.nonlocal]");
+    let (o, dir) = run_config(&cfg_text);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let cfg = dir.path().join("bad.toml");
+    let whole = dir.path().join("out");
+    let mut reader = csv::Reader::from_path(whole.join("steps.csv")).unwrap();
+    let rows: Vec<grainpress_driver::output::StepRow> =
+        reader.deserialize().map(Result::unwrap).collect();
+    assert_eq!(rows.len(), 16);
+    assert!(rows.iter().all(|r| r.converged));
+    let loaded = rows
+        .iter()
+        .find(|r| r.relative_tolerance_governs)
+        .expect("the bed jams")
+        .step;
+    assert!(loaded > 1 && loaded < 16, "first loaded step {loaded}");
+    let first = dir.path().join("first");
+    let stop = loaded.to_string();
+    let o = grainpress(&[
+        "run",
+        cfg.to_str().unwrap(),
+        "--out",
+        first.to_str().unwrap(),
+        "--quiet",
+        "--stop-after",
+        &stop,
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let resumed = dir.path().join("resumed");
+    let o = run_into(&cfg, &resumed, Some(&first.join("checkpoint.json")));
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(
+        steps_without_time(&resumed.join("steps.csv")),
+        steps_without_time(&whole.join("steps.csv"))
+    );
+    for f in ["final.csv", "state.json", "contacts.csv"] {
+        assert_eq!(
+            std::fs::read(whole.join(f)).unwrap(),
+            std::fs::read(resumed.join(f)).unwrap(),
+            "{f} differs"
+        );
+    }
+}

@@ -129,8 +129,8 @@ pub struct System {
     /// Gamma of each candidate contact (per-particle laws only), aligned with the list.
     gammas: Vec<Real>,
     /// The state the last solve left (or the one built or restored) carried no load above
-    /// the force floor: the bed is below jamming. A function of the state, so a resumed run
-    /// sees what the uninterrupted one saw.
+    /// the force floor: the bed is below jamming (per-particle laws only). A function of the
+    /// state, so a resumed run sees what the uninterrupted one saw.
     unloaded: bool,
     /// Work counters.
     pub counters: SystemCounters,
@@ -194,7 +194,7 @@ impl System {
             counters: SystemCounters::default(),
         };
         s.rebuild();
-        s.unloaded = !s.relative_tolerance_governs();
+        s.unloaded = s.unloaded_now();
         s
     }
 
@@ -232,7 +232,7 @@ impl System {
             self.rebuild();
         }
         self.set_gammas(&state.gammas);
-        self.unloaded = !self.relative_tolerance_governs();
+        self.unloaded = self.unloaded_now();
     }
 
     fn set_gammas(&mut self, by_contact: &[(u32, Other, Real)]) {
@@ -364,7 +364,7 @@ impl System {
             report.outcome.errors.push(e);
             report.outcome.residual_norms.push(norm);
         }
-        self.unloaded = !self.relative_tolerance_governs();
+        self.unloaded = self.unloaded_now();
         report
     }
 
@@ -580,7 +580,12 @@ impl System {
     /// [`System::relax`], or with `frozen` the positions alone with the gammas of a
     /// per-particle law held at their values: the pairwise problem on raised overlaps, whose
     /// iterations and checks cost a pairwise law's.
-    fn relax_with(&mut self, rebuilds: &mut usize, deadline: Option<Instant>, frozen: bool) -> usize {
+    fn relax_with(
+        &mut self,
+        rebuilds: &mut usize,
+        deadline: Option<Instant>,
+        frozen: bool,
+    ) -> usize {
         let cfg = self.config.relax;
         if !self.relaxes() {
             return 0;
@@ -703,6 +708,12 @@ impl System {
         let mut p = EquilibriumProblem::new(self, false);
         let (_, force_sum, closed, _) = p.assemble(&u, &mut r, None, self.config.tangent, None);
         p.accepted(force_sum, closed).2
+    }
+
+    /// Whether a per-particle law's bed carries no load above the force floor at the current
+    /// positions (false for a pairwise law, whose solves do not ask).
+    fn unloaded_now(&self) -> bool {
+        self.nonlocal.is_some() && !self.relative_tolerance_governs()
     }
 
     /// The closed contacts at the current positions.
