@@ -195,9 +195,6 @@ pub struct RunResult {
     pub linear_solver: String,
     /// Their work counters.
     pub linear: LinearCounters,
-    /// The step of the jamming onset (the first whose punch carries load well above the
-    /// force floor), if the run reached it.
-    pub jamming_onset: Option<usize>,
     /// Its error against its run time.
     pub accuracy: Accuracy,
 }
@@ -662,7 +659,6 @@ pub fn run(
         summary,
         linear_solver,
         linear,
-        jamming_onset: jam.map(|j| j.step),
         accuracy,
     })
 }

@@ -262,9 +262,8 @@ fn a_time_limit_stops_the_run_with_its_converged_steps_kept() {
     assert!(steps.starts_with("step,rho,"), "header even without rows");
     assert_eq!(steps.lines().count() as u64, 1 + done);
     assert!(!steps.contains("NaN"));
-    let mut rows = csv::Reader::from_path(out.join("steps.csv")).unwrap();
-    for r in rows.deserialize::<grainpress_driver::output::StepRow>() {
-        assert!(r.unwrap().converged, "only converged steps are kept");
+    for r in step_rows(&out.join("steps.csv")) {
+        assert!(r.converged, "only converged steps are kept");
     }
     // Where the stopped step gave up: every sphere, with its net force.
     let u = std::fs::read_to_string(out.join("unconverged.csv")).unwrap();
@@ -327,6 +326,12 @@ fn every_shipped_config_parses_and_validates() {
     assert!(n >= 9);
 }
 
+/// The rows of a steps.csv.
+fn step_rows(path: &Path) -> Vec<grainpress_driver::output::StepRow> {
+    let mut reader = csv::Reader::from_path(path).unwrap();
+    reader.deserialize().map(Result::unwrap).collect()
+}
+
 /// Columns of steps.csv without the wall time (which no two runs share).
 fn steps_without_time(path: &Path) -> Vec<Vec<String>> {
     let text = std::fs::read_to_string(path).unwrap();
@@ -361,9 +366,7 @@ fn the_report_gives_the_error_of_the_load_bearing_steps_apart() {
     let count: usize = words[words.iter().position(|w| *w == "converged").unwrap() - 1]
         .parse()
         .unwrap();
-    let mut rows = csv::Reader::from_path(dir.path().join("out").join("steps.csv")).unwrap();
-    let rows: Vec<grainpress_driver::output::StepRow> =
-        rows.deserialize().map(Result::unwrap).collect();
+    let rows = step_rows(&dir.path().join("out").join("steps.csv"));
     let relative: Vec<_> = rows
         .iter()
         .filter(|r| r.relative_tolerance_governs)
@@ -727,9 +730,7 @@ fn a_nonlocal_run_resumed_at_its_first_loaded_step_repeats_the_uninterrupted_run
     assert!(o.status.success(), "{}", stderr(&o));
     let cfg = dir.path().join("bad.toml");
     let whole = dir.path().join("out");
-    let mut reader = csv::Reader::from_path(whole.join("steps.csv")).unwrap();
-    let rows: Vec<grainpress_driver::output::StepRow> =
-        reader.deserialize().map(Result::unwrap).collect();
+    let rows = step_rows(&whole.join("steps.csv"));
     assert_eq!(rows.len(), 16);
     assert!(rows.iter().all(|r| r.converged));
     let loaded = rows
