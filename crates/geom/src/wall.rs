@@ -54,21 +54,23 @@ impl Wall {
     }
 
     /// Signed distance from `p` to the wall, positive inside the domain.
+    #[inline]
     pub fn signed_distance(&self, p: &Vec3) -> Real {
         match self.shape {
             WallShape::Plane { point, normal } => (p - point).dot(&normal),
-            WallShape::CylinderInside { radius } => radius - p.x.hypot(p.y),
+            WallShape::CylinderInside { radius } => radius - radial(p),
         }
     }
 
     /// Unit normal into the domain at the point of the wall closest to `p`: the gradient of
     /// [`Wall::signed_distance`]. On the cylinder axis any radial direction would do; +x is
     /// returned.
+    #[inline]
     pub fn normal_at(&self, p: &Vec3) -> Vec3 {
         match self.shape {
             WallShape::Plane { normal, .. } => normal,
             WallShape::CylinderInside { .. } => {
-                let rho = p.x.hypot(p.y);
+                let rho = radial(p);
                 if rho > 0.0 {
                     Vec3::new(-p.x / rho, -p.y / rho, 0.0)
                 } else {
@@ -83,7 +85,7 @@ impl Wall {
         match self.shape {
             WallShape::Plane { .. } => Mat3::zeros(),
             WallShape::CylinderInside { .. } => {
-                let rho = p.x.hypot(p.y);
+                let rho = radial(p);
                 if rho == 0.0 {
                     return Mat3::zeros();
                 }
@@ -105,6 +107,15 @@ impl Wall {
             *point += offset;
         }
     }
+}
+
+/// Distance of `p` from the z axis. A plain square root: `hypot`'s guard against overflow
+/// costs three times as much, and the walls are evaluated for every wall contact at every
+/// relaxation iteration (8 % of a 1,000-sphere run's samples), at coordinates far from
+/// overflow.
+#[inline]
+fn radial(p: &Vec3) -> Real {
+    (p.x * p.x + p.y * p.y).sqrt()
 }
 
 #[cfg(test)]
