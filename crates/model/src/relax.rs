@@ -276,21 +276,23 @@ impl Fire {
             weights.apply(&self.contact_force, shift);
         }
         self.iterations += 1;
-        let kmax = self.stiffness.iter().copied().fold(0.0, Real::max);
+        // The largest stiffness, the power and both norms in one pass over the particles
+        // (each sum in particle order, as separate passes would take it).
+        let (mut kmax, mut power, mut vv, mut ff) = (0.0, 0.0, 0.0, 0.0);
+        for ((f, v), &k) in self.force.iter().zip(&self.velocity).zip(&self.stiffness) {
+            kmax = Real::max(kmax, k);
+            power += f.dot(v);
+            vv += v.norm_squared();
+            ff += f.norm_squared();
+        }
         if kmax == 0.0 {
             return;
         }
         // Particles without closed contacts feel no force; their mass only needs to be
         // positive.
         let kmin = 1e-6 * kmax;
-        let power: Real = self
-            .force
-            .iter()
-            .zip(&self.velocity)
-            .map(|(f, v)| f.dot(v))
-            .sum();
         if power > 0.0 {
-            let mix = self.alpha * norm(&self.velocity) / norm(&self.force).max(Real::MIN_POSITIVE);
+            let mix = self.alpha * vv.sqrt() / ff.sqrt().max(Real::MIN_POSITIVE);
             for (v, f) in self.velocity.iter_mut().zip(&self.force) {
                 *v = *v * (1.0 - self.alpha) + f * mix;
             }
@@ -328,11 +330,6 @@ impl Fire {
             *x += dx;
         }
     }
-}
-
-/// Euclidean norm of a field of vectors, as one long vector.
-fn norm(field: &[Vec3]) -> Real {
-    field.iter().map(|v| v.norm_squared()).sum::<Real>().sqrt()
 }
 
 /// Net contact force on each particle and the sum of the normal stiffnesses of its contacts.
