@@ -481,8 +481,9 @@ pub fn run(
                     loaded.iter().sum::<Real>() / loaded.len() as Real
                 }
             };
-            let max_imb = sys
-                .imbalance()
+            let balance = sys.balance();
+            let max_imb = balance
+                .imbalance
                 .iter()
                 .map(|f| f.norm())
                 .fold(0.0, Real::max);
@@ -517,7 +518,7 @@ pub fn run(
                 } else {
                     0.0
                 },
-                relative_tolerance_governs: sys.relative_tolerance_governs(),
+                relative_tolerance_governs: balance.relative_tolerance_governs,
                 punch_bottom_mismatch_rel: if fp > 0.0 { (fp - fb).abs() / fp } else { 0.0 },
                 newton_iters: rec.newton_iters,
                 substeps: rec.substeps,

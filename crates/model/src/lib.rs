@@ -20,5 +20,6 @@ pub use contacts::{Contact, ContactList, Other};
 pub use relax::RelaxConfig;
 pub use scene::Scene;
 pub use system::{
-    ContactState, SolveReport, State, System, SystemConfig, SystemCounters, Tangent, Tolerance,
+    Balance, ContactState, SolveReport, State, System, SystemConfig, SystemCounters, Tangent,
+    Tolerance,
 };

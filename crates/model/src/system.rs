@@ -107,6 +107,16 @@ pub struct SolveReport {
     pub relax_iterations: usize,
 }
 
+/// The balance of a bed at its current positions ([`System::balance`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Balance {
+    /// Net force on each particle (zero at equilibrium).
+    pub imbalance: Vec<Vec3>,
+    /// Whether the relative part of the tolerance sets the imbalance the solver accepts
+    /// ([`System::relative_tolerance_governs`]).
+    pub relative_tolerance_governs: bool,
+}
+
 /// The state of least error a solve has passed through.
 #[derive(Default)]
 struct Best {
@@ -688,14 +698,7 @@ impl System {
 
     /// Net force on each particle at the current positions (zero at equilibrium).
     pub fn imbalance(&self) -> Vec<Vec3> {
-        let u = self.positions(false);
-        let mut r = vec![0.0; u.len()];
-        let mut p = EquilibriumProblem::new(self, false);
-        p.evaluate(&u, &mut r, None);
-        r[..3 * self.scene.len()]
-            .chunks(3)
-            .map(|c| -Vec3::new(c[0], c[1], c[2]))
-            .collect()
+        self.balance().imbalance
     }
 
     /// Whether the relative part of the tolerance sets the imbalance the solver accepts at
@@ -703,11 +706,23 @@ impl System {
     /// floor). Below the jamming onset the mean contact force is at round-off level and the
     /// floor does: there the imbalance over the mean force may exceed the relative tolerance.
     pub fn relative_tolerance_governs(&self) -> bool {
+        self.balance().relative_tolerance_governs
+    }
+
+    /// [`System::imbalance`] and [`System::relative_tolerance_governs`] from one evaluation
+    /// of the residual (a step's statistics ask for both).
+    pub fn balance(&self) -> Balance {
         let u = self.positions(false);
         let mut r = vec![0.0; u.len()];
         let mut p = EquilibriumProblem::new(self, false);
         let (_, force_sum, closed, _) = p.assemble(&u, &mut r, None, self.config.tangent, None);
-        p.accepted(force_sum, closed).2
+        Balance {
+            imbalance: r[..3 * self.scene.len()]
+                .chunks(3)
+                .map(|c| -Vec3::new(c[0], c[1], c[2]))
+                .collect(),
+            relative_tolerance_governs: p.accepted(force_sum, closed).2,
+        }
     }
 
     /// Whether a per-particle law's bed carries no load above the force floor at the current
