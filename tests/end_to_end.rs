@@ -161,8 +161,11 @@ fn nonlocal_at_zero_scale_reproduces_hertz_on_a_die_run() {
     for (x, y) in h.rows.iter().zip(&n.rows) {
         assert_eq!(x.n_contacts_pp, y.n_contacts_pp, "step {}", x.step);
         if x.punch_force_n > LOADED_N {
+            // Both are balanced to the relative tolerance (1e-8 of the mean contact force),
+            // by relaxations that check their balance in different ways (the nonlocal one
+            // through its coupled residual): equal to that tolerance, not bit for bit.
             let d = (x.punch_force_n - y.punch_force_n).abs() / x.punch_force_n;
-            assert!(d < 1e-10, "step {}: relative difference {d}", x.step);
+            assert!(d < 1e-8, "step {}: relative difference {d}", x.step);
             compared += 1;
         }
     }
@@ -197,10 +200,13 @@ fn conjugate_gradients_reach_the_equilibrium_of_cholesky() {
 #[test]
 fn a_reused_cholesky_factor_reaches_the_equilibrium_of_one_factorisation_per_iteration() {
     let (_, bed) = jammed_bed();
-    let direct = continue_from(bed.path(), "[law.hertz]", 0.35, 5, 0.75);
+    // FIRE hands over early, so that Newton takes more than one iteration per step and the
+    // factor has iterations to be reused in.
+    let law = "[law.hertz]\n[solver.relax]\nhandover = 1e-3";
+    let direct = continue_from(bed.path(), law, 0.35, 5, 0.75);
     let reused = continue_from(
         bed.path(),
-        "[law.hertz]\n[solver.reuse]\nmin_unknowns = 0",
+        &format!("{law}\n[solver.reuse]\nmin_unknowns = 0"),
         0.35,
         5,
         0.75,

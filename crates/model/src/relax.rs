@@ -116,6 +116,9 @@ pub(crate) struct Fire {
     energy: Option<Real>,
     /// Index in `errors` where the current progress window opened (the last restart).
     window_start: usize,
+    /// `force` and `stiffness` hold the forces at the current positions (a check took them),
+    /// and the next iteration starts from them instead of evaluating them again.
+    fresh: bool,
 }
 
 /// Why a relaxation run stopped.
@@ -150,6 +153,7 @@ impl Fire {
             errors: Vec::new(),
             energy: None,
             window_start: 0,
+            fresh: false,
         }
     }
 
@@ -162,6 +166,12 @@ impl Fire {
     /// of a per-particle law, which `error` may update and which follow the forces through
     /// `weights` at every iteration (`error` retakes them; empty for a pairwise law). Past
     /// `deadline`, the next check stops.
+    ///
+    /// A pairwise problem (`weights` empty) can pass `accepted`, which gives the mean contact
+    /// force and the accepted imbalance from the summed force and the count of the closed
+    /// contacts (the tolerance of `error`): its checks then take the measure from the forces
+    /// of the next iteration, evaluated at once and kept for it, instead of a residual of
+    /// their own. `error` still takes it at the progress reports, for the energy.
     #[allow(clippy::too_many_arguments)]
     pub(crate) fn run(
         &mut self,
@@ -175,18 +185,45 @@ impl Fire {
         check_every: usize,
         weights: &mut GammaWeights,
         error: &mut Measure<'_>,
+        accepted: Option<&dyn Fn(Real, usize) -> (Real, Real)>,
         stale: &dyn Fn(&[Vec3]) -> bool,
         deadline: Option<std::time::Instant>,
     ) -> Stop {
+        debug_assert!(accepted.is_none() || weights.is_empty());
         // Records the measure; returns whether FIRE is done and the imbalance ratio.
         let mut check =
             |fire: &mut Self, centers: &[Vec3], shift: &mut [Real], weights: &mut GammaWeights| {
-                let (e, ratio, energy) = error(centers, shift, weights);
+                let (e, ratio, energy) = match accepted {
+                    Some(accepted) if !fire.iterations.is_multiple_of(PROGRESS_EVERY) => {
+                        let (force_sum, closed) = forces(
+                            scene,
+                            law,
+                            list,
+                            shift,
+                            centers,
+                            &mut fire.force,
+                            &mut fire.stiffness,
+                            None,
+                        );
+                        fire.fresh = true;
+                        let largest = fire.force.iter().map(|f| f.norm()).fold(0.0, Real::max);
+                        let (mean, tol) = accepted(force_sum, closed);
+                        let ratio = if mean > 0.0 {
+                            largest / mean
+                        } else {
+                            Real::INFINITY
+                        };
+                        (largest / tol, ratio, fire.energy)
+                    }
+                    _ => error(centers, shift, weights),
+                };
                 fire.errors.push(e);
                 fire.energy = energy;
                 (e <= 1.0 || ratio <= cfg.handover, ratio)
             };
         let window = (cfg.window / check_every).max(1);
+        // A new list (or a first run): the forces are taken afresh.
+        self.fresh = false;
         if check(self, centers, shift, weights).0 {
             return Stop::Converged;
         }
@@ -262,16 +299,18 @@ impl Fire {
         if per_contact {
             self.contact_force.resize(list.len(), 0.0);
         }
-        forces(
-            scene,
-            law,
-            list,
-            shift,
-            centers,
-            &mut self.force,
-            &mut self.stiffness,
-            per_contact.then_some(&mut self.contact_force[..]),
-        );
+        if !std::mem::take(&mut self.fresh) {
+            forces(
+                scene,
+                law,
+                list,
+                shift,
+                centers,
+                &mut self.force,
+                &mut self.stiffness,
+                per_contact.then_some(&mut self.contact_force[..]),
+            );
+        }
         if per_contact {
             weights.apply(&self.contact_force, shift);
         }
@@ -332,7 +371,8 @@ impl Fire {
     }
 }
 
-/// Net contact force on each particle and the sum of the normal stiffnesses of its contacts.
+/// Net contact force on each particle and the sum of the normal stiffnesses of its contacts;
+/// returns the summed normal force of the closed contacts and their count.
 #[allow(clippy::too_many_arguments)]
 fn forces(
     scene: &Scene,
@@ -343,7 +383,8 @@ fn forces(
     force: &mut [Vec3],
     stiffness: &mut [Real],
     mut contact_force: Option<&mut [Real]>,
-) {
+) -> (Real, usize) {
+    let (mut force_sum, mut closed) = (0.0, 0);
     force.iter_mut().for_each(|f| *f = Vec3::zeros());
     stiffness.iter_mut().for_each(|k| *k = 0.0);
     if let Some(p) = contact_force.as_deref_mut() {
@@ -371,6 +412,8 @@ fn forces(
         if let Some(p) = contact_force.as_deref_mut() {
             p[ci] = nf.force;
         }
+        force_sum += nf.force;
+        closed += 1;
         let f = d * (nf.force / dist);
         force[i] += f;
         force[j] -= f;
@@ -392,9 +435,12 @@ fn forces(
         if let Some(p) = contact_force.as_deref_mut() {
             p[ci] = nf.force;
         }
+        force_sum += nf.force;
+        closed += 1;
         force[i] += wall.normal_at(&xi) * nf.force;
         stiffness[i] += nf.stiffness;
     }
+    (force_sum, closed)
 }
 
 #[cfg(test)]

@@ -625,6 +625,7 @@ impl System {
             let mut r = vec![0.0; u.len()];
             let stop = {
                 let mut p = EquilibriumProblem::new(self, frozen);
+                let force_floor = p.force_floor;
                 let mut error = |c: &[Vec3], g: &mut [Real], w: &mut GammaWeights| {
                     for (k, x) in c.iter().enumerate() {
                         u[3 * k..3 * k + 3].copy_from_slice(x.as_slice());
@@ -642,6 +643,12 @@ impl System {
                     (e.error, ratio, e.energy)
                 };
                 let list = &self.list;
+                // A pairwise problem's checks take the measure from FIRE's own forces.
+                let (relative, floor) = (self.config.tolerance.relative, force_floor);
+                let own = move |force_sum: Real, closed: usize| {
+                    let (mean, tol, _) = accepted(relative, floor, force_sum, closed);
+                    (mean, tol)
+                };
                 fire.run(
                     &self.scene,
                     self.law.as_ref(),
@@ -653,6 +660,7 @@ impl System {
                     check_every,
                     &mut weights,
                     &mut error,
+                    (!coupled).then_some(&own as &dyn Fn(Real, usize) -> (Real, Real)),
                     &|c: &[Vec3]| list.is_stale_for(c),
                     deadline,
                 )
@@ -788,6 +796,19 @@ const MAX_FROZEN_SOLVES: usize = 5;
 /// 3,926.
 const STEP_LIMIT_OF_MARGIN: Real = 0.4;
 
+/// From the summed force of the `closed` contacts: their mean force, the imbalance a
+/// tolerance of `relative` times the mean force over `floor` accepts, and whether its
+/// relative part sets it (else the absolute floor).
+fn accepted(relative: Real, floor: Real, force_sum: Real, closed: usize) -> (Real, Real, bool) {
+    let mean = if closed > 0 {
+        force_sum / closed as Real
+    } else {
+        0.0
+    };
+    let relative = relative * mean;
+    (mean, relative.max(floor), relative >= floor)
+}
+
 /// The equilibrium problem, as the solver sees it.
 struct EquilibriumProblem<'a> {
     sys: &'a System,
@@ -813,16 +834,11 @@ impl EquilibriumProblem<'_> {
     /// From the summed force of the `closed` contacts: their mean force, the imbalance the
     /// tolerance accepts, and whether its relative part sets it (else the absolute floor).
     fn accepted(&self, force_sum: Real, closed: usize) -> (Real, Real, bool) {
-        let mean = if closed > 0 {
-            force_sum / closed as Real
-        } else {
-            0.0
-        };
-        let relative = self.sys.config.tolerance.relative * mean;
-        (
-            mean,
-            relative.max(self.force_floor),
-            relative >= self.force_floor,
+        accepted(
+            self.sys.config.tolerance.relative,
+            self.force_floor,
+            force_sum,
+            closed,
         )
     }
 
