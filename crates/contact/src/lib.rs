@@ -198,7 +198,9 @@ pub trait ContactLaw: Send + Sync + Debug {
     fn normal_force(&self, pair: &ContactPair, h: Real) -> NormalForce;
 
     /// Stored energy at overlap `h`, if the law derives from one (then `normal_force` is its
-    /// derivative and the solver can minimise energy).
+    /// derivative and the solver can minimise energy). For a per-particle law, the energy of
+    /// its pairwise part at the overlap given (raised by the nonlocal terms), if that part
+    /// derives from one: the solver minimises it where it holds the nonlocal terms fixed.
     fn energy(&self, pair: &ContactPair, h: Real) -> Option<Real>;
 
     /// Radius of the contact area at overlap `h`, in metres, and its derivative d a / d h.
@@ -274,6 +276,16 @@ pub fn hertz_force(pair: &ContactPair, h: Real) -> NormalForce {
     NormalForce {
         force: nh * h * sh,
         stiffness: 1.5 * nh * sh,
+    }
+}
+
+/// Hertz's stored energy (2/5) nH h^(5/2), whose derivative is [`hertz_force`]; zero for
+/// h <= 0.
+pub fn hertz_energy(pair: &ContactPair, h: Real) -> Real {
+    if h > 0.0 {
+        0.4 * hertz_coefficient(pair) * h * h * h.sqrt()
+    } else {
+        0.0
     }
 }
 

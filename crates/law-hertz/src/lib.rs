@@ -10,8 +10,8 @@
 #![warn(missing_docs)]
 
 use grainpress_contact::{
-    ContactLaw, ContactPair, LawEntry, LawError, LawSpec, NormalForce, hertz_coefficient,
-    hertz_contact_radius, hertz_force,
+    ContactLaw, ContactPair, LawEntry, LawError, LawSpec, NormalForce, hertz_contact_radius,
+    hertz_energy, hertz_force,
 };
 use grainpress_core::Real;
 use serde::{Deserialize, Serialize};
@@ -55,11 +55,7 @@ impl ContactLaw for Hertz {
     }
 
     fn energy(&self, pair: &ContactPair, h: Real) -> Option<Real> {
-        Some(if h > 0.0 {
-            0.4 * hertz_coefficient(pair) * h * h * h.sqrt()
-        } else {
-            0.0
-        })
+        Some(hertz_energy(pair, h))
     }
 
     fn contact_radius(&self, pair: &ContactPair, h: Real) -> (Real, Real) {

@@ -16,7 +16,7 @@ use std::sync::{Arc, RwLock};
 
 use grainpress_contact::{
     ContactLaw, ContactPair, Coupling, Influence, LawEntry, LawError, LawSpec, NonlocalCoupling,
-    NonlocalForm, NormalForce, Particle, hertz_contact_radius, hertz_force,
+    NonlocalForm, NormalForce, Particle, hertz_contact_radius, hertz_energy, hertz_force,
 };
 use grainpress_core::{InvalidParameter, Material, Real};
 use serde::{Deserialize, Serialize};
@@ -186,8 +186,10 @@ impl ContactLaw for Nonlocal {
         hertz_force(pair, h)
     }
 
-    fn energy(&self, _pair: &ContactPair, _h: Real) -> Option<Real> {
-        None
+    /// The coupled law has no energy (the gammas follow the forces), but its pairwise part is
+    /// Hertz's on the raised overlap, whose energy the positions minimise at held gammas.
+    fn energy(&self, pair: &ContactPair, h: Real) -> Option<Real> {
+        Some(hertz_energy(pair, h))
     }
 
     fn contact_radius(&self, pair: &ContactPair, h: Real) -> (Real, Real) {

@@ -400,7 +400,7 @@ impl System {
         // positions relax first with the gammas held, at a pairwise law's cost per
         // iteration, and the coupled relaxation goes on from there.
         let mut relax_iterations = if self.nonlocal.is_some() && self.unloaded {
-            self.relax_with(&mut all_rebuilds, newton.deadline, true)
+            self.relax_with(&mut all_rebuilds, newton.deadline, true, true)
         } else {
             0
         };
@@ -473,7 +473,11 @@ impl System {
                 if self.refresh_contacts() {
                     all_rebuilds += 1;
                 }
-                relax_iterations += self.relax(&mut all_rebuilds, newton.deadline);
+                relax_iterations += if failed {
+                    self.relax_to_tolerance(&mut all_rebuilds, newton.deadline)
+                } else {
+                    self.relax(&mut all_rebuilds, newton.deadline)
+                };
                 self.note(best, self.measure_now().0);
                 if let Some(report) = time_up(self, iterations, all_rebuilds, relax_iterations) {
                     return report;
@@ -523,7 +527,7 @@ impl System {
                 && self.relaxes()
             {
                 self.refresh_contacts();
-                relax_iterations += self.relax(&mut all_rebuilds, newton.deadline);
+                relax_iterations += self.relax_to_tolerance(&mut all_rebuilds, newton.deadline);
                 self.note(best, self.measure_now().0);
                 stagnations += 1;
                 if let Some(report) = time_up(self, iterations, all_rebuilds, relax_iterations) {
@@ -584,7 +588,15 @@ impl System {
     /// fixed gammas with gamma updates, a staggered scheme, diverges at the jamming onset:
     /// near-floppy modes amplify every gamma update into large moves.)
     fn relax(&mut self, rebuilds: &mut usize, deadline: Option<Instant>) -> usize {
-        self.relax_with(rebuilds, deadline, false)
+        self.relax_with(rebuilds, deadline, false, true)
+    }
+
+    /// [`System::relax`] after a Newton run that failed: without the hand-over, to the
+    /// tolerance or a stall. The state Newton failed from was at the hand-over level already,
+    /// so handing over again would return it untouched; the bed has a rearrangement left to
+    /// make, which is relaxation's work.
+    fn relax_to_tolerance(&mut self, rebuilds: &mut usize, deadline: Option<Instant>) -> usize {
+        self.relax_with(rebuilds, deadline, false, false)
     }
 
     /// [`System::relax`], or with `frozen` the positions alone with the gammas of a
@@ -595,8 +607,12 @@ impl System {
         rebuilds: &mut usize,
         deadline: Option<Instant>,
         frozen: bool,
+        hand_over: bool,
     ) -> usize {
-        let cfg = self.config.relax;
+        let mut cfg = self.config.relax;
+        if !hand_over {
+            cfg.handover = 0.0;
+        }
         if !self.relaxes() {
             return 0;
         }
