@@ -527,7 +527,7 @@ mod tests {
             let (mut f, mut k) = (vec![Vec3::zeros(); n], vec![0.0; n]);
             let mut per_contact = vec![0.0; list.len()];
             let c = Some(&mut per_contact[..]);
-            forces(
+            let (force_sum, closed) = forces(
                 &scene,
                 &Hertz,
                 &list,
@@ -539,6 +539,10 @@ mod tests {
             );
             let want = forces_from_records(&scene, &list, &shift);
             assert_eq!(f, want, "shift {:?}", shift.first());
+            // The totals a check takes its tolerance from: every closed contact, walls too.
+            let loaded: Vec<Real> = per_contact.iter().copied().filter(|p| *p > 0.0).collect();
+            assert_eq!(closed, loaded.len(), "shift {:?}", shift.first());
+            assert_eq!(force_sum, loaded.iter().sum::<Real>());
             if shift.is_empty() {
                 // Only the two overlapping pairs carry force, not the touching one nor the
                 // one at a gap.
