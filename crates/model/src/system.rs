@@ -660,9 +660,9 @@ impl System {
                 };
                 let list = &self.list;
                 // A pairwise problem's checks take the measure from FIRE's own forces.
-                let (relative, floor) = (self.config.tolerance.relative, force_floor);
+                let relative = self.config.tolerance.relative;
                 let own = move |force_sum: Real, closed: usize| {
-                    let (mean, tol, _) = accepted(relative, floor, force_sum, closed);
+                    let (mean, tol, _) = accepted(relative, force_floor, force_sum, closed);
                     (mean, tol)
                 };
                 fire.run(
