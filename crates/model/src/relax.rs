@@ -45,7 +45,9 @@ pub struct RelaxConfig {
     /// When FIRE stalls while the largest imbalance is still above this fraction of the mean
     /// contact force (a network far from balance, as at the jamming onset, where Newton's
     /// steps only make it worse), it restarts from rest instead of handing over, until
-    /// `max_iterations`.
+    /// `max_iterations`. Under a per-particle law the same level decides whether Newton
+    /// first solves the positions with the gammas held (above it) or the coupled equations
+    /// at once (below).
     pub restart_ratio: Real,
 }
 

@@ -425,12 +425,17 @@ impl System {
         let mut frozen_solves = 0;
         loop {
             // A per-particle law that relaxation left far from balance (at the jamming
-            // onset): Newton on the positions with the gammas held fixed first, a symmetric
-            // problem (Cholesky) as cheap and robust as Hertz's, then relaxation again to move
-            // the gammas. The coupled Newton (LU) takes over once the network is balanced.
+            // onset, the largest imbalance above `restart_ratio` of the mean contact force,
+            // where relaxation itself would restart rather than hand over): Newton on the
+            // positions with the gammas held fixed first, a symmetric problem (Cholesky) as
+            // cheap and robust as Hertz's, then relaxation again to move the gammas. Nearer
+            // balance the coupled Newton takes over at once: a relaxation that handed over
+            // leaves the imbalance a little above the hand-over level (its last check moved
+            // the gammas), and a held-gamma Newton from there wanders off along the
+            // network's soft modes while the coupled one converges in a few iterations.
             let frozen = self.nonlocal.is_some() && frozen_solves < MAX_FROZEN_SOLVES && {
                 let (error, ratio) = self.coupled_measure();
-                error > 1.0 && ratio > self.config.relax.handover
+                error > 1.0 && ratio > self.config.relax.restart_ratio
             };
             let mut u = self.positions(frozen);
             let mut outcome = {
