@@ -400,11 +400,11 @@ impl System {
         // positions relax first with the gammas held, at a pairwise law's cost per
         // iteration, and the coupled relaxation goes on from there.
         let mut relax_iterations = if self.nonlocal.is_some() && self.unloaded {
-            self.relax_with(&mut all_rebuilds, newton.deadline, true, true)
+            self.relax(&mut all_rebuilds, newton.deadline, Relaxation::HeldGammas)
         } else {
             0
         };
-        relax_iterations += self.relax(&mut all_rebuilds, newton.deadline);
+        relax_iterations += self.relax(&mut all_rebuilds, newton.deadline, Relaxation::HandOver);
         self.note(best, self.measure_now().0);
         // The run's time budget, checked after each relaxation (Newton checks it itself).
         let time_up = |sys: &Self, iterations, rebuilds, relax_iterations| {
@@ -479,9 +479,9 @@ impl System {
                     all_rebuilds += 1;
                 }
                 relax_iterations += if failed {
-                    self.relax_to_tolerance(&mut all_rebuilds, newton.deadline)
+                    self.relax(&mut all_rebuilds, newton.deadline, Relaxation::ToTolerance)
                 } else {
-                    self.relax(&mut all_rebuilds, newton.deadline)
+                    self.relax(&mut all_rebuilds, newton.deadline, Relaxation::HandOver)
                 };
                 self.note(best, self.measure_now().0);
                 if let Some(report) = time_up(self, iterations, all_rebuilds, relax_iterations) {
@@ -532,7 +532,8 @@ impl System {
                 && self.relaxes()
             {
                 self.refresh_contacts();
-                relax_iterations += self.relax_to_tolerance(&mut all_rebuilds, newton.deadline);
+                relax_iterations +=
+                    self.relax(&mut all_rebuilds, newton.deadline, Relaxation::ToTolerance);
                 self.note(best, self.measure_now().0);
                 stagnations += 1;
                 if let Some(report) = time_up(self, iterations, all_rebuilds, relax_iterations) {
@@ -555,7 +556,8 @@ impl System {
             all_rebuilds += 1;
             // The bodies moved far: a rearrangement, which relaxation does far more cheaply
             // than damped Newton steps cut to the trust region.
-            relax_iterations += self.relax(&mut all_rebuilds, newton.deadline);
+            relax_iterations +=
+                self.relax(&mut all_rebuilds, newton.deadline, Relaxation::HandOver);
             self.note(best, self.measure_now().0);
             if let Some(report) = time_up(self, iterations, all_rebuilds, relax_iterations) {
                 return report;
@@ -586,36 +588,22 @@ impl System {
 
     /// FIRE relaxation from the current state, rebuilding the contacts as the particles
     /// move; returns the iterations made. For a per-particle law the gammas follow the
-    /// positions: at every convergence check each is set to the right-hand side of (2b),
-    /// whose weights the same evaluation records, and every iteration in between moves them
-    /// with its forces through those weights, so the forces stay those of the coupled
-    /// equations while the bed rearranges. (Alternating full solves for the positions at
-    /// fixed gammas with gamma updates, a staggered scheme, diverges at the jamming onset:
-    /// near-floppy modes amplify every gamma update into large moves.)
-    fn relax(&mut self, rebuilds: &mut usize, deadline: Option<Instant>) -> usize {
-        self.relax_with(rebuilds, deadline, false, true)
-    }
-
-    /// [`System::relax`] after a Newton run that failed: without the hand-over, to the
-    /// tolerance or a stall. The state Newton failed from was at the hand-over level already,
-    /// so handing over again would return it untouched; the bed has a rearrangement left to
-    /// make, which is relaxation's work.
-    fn relax_to_tolerance(&mut self, rebuilds: &mut usize, deadline: Option<Instant>) -> usize {
-        self.relax_with(rebuilds, deadline, false, false)
-    }
-
-    /// [`System::relax`], or with `frozen` the positions alone with the gammas of a
-    /// per-particle law held at their values: the pairwise problem on raised overlaps, whose
-    /// iterations and checks cost a pairwise law's.
-    fn relax_with(
+    /// positions (unless `kind` holds them): at every convergence check each is set to the
+    /// right-hand side of (2b), whose weights the same evaluation records, and every
+    /// iteration in between moves them with its forces through those weights, so the forces
+    /// stay those of the coupled equations while the bed rearranges. (Alternating full
+    /// solves for the positions at fixed gammas with gamma updates, a staggered scheme,
+    /// diverges at the jamming onset: near-floppy modes amplify every gamma update into
+    /// large moves.)
+    fn relax(
         &mut self,
         rebuilds: &mut usize,
         deadline: Option<Instant>,
-        frozen: bool,
-        hand_over: bool,
+        kind: Relaxation,
     ) -> usize {
+        let frozen = kind == Relaxation::HeldGammas;
         let mut cfg = self.config.relax;
-        if !hand_over {
+        if kind == Relaxation::ToTolerance {
             cfg.handover = 0.0;
         }
         if !self.relaxes() {
@@ -797,6 +785,23 @@ impl System {
         }
         out
     }
+}
+
+/// What a relaxation moves, and where it stops.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Relaxation {
+    /// The law's own equations (coupled, for a per-particle law), handing over to Newton
+    /// at the hand-over level.
+    HandOver,
+    /// The same after a Newton run that failed: without the hand-over, to the tolerance or
+    /// a stall. The state Newton failed from was at the hand-over level already, so handing
+    /// over again would return it untouched; the bed has a rearrangement left to make,
+    /// which is relaxation's work.
+    ToTolerance,
+    /// The positions alone with the gammas of a per-particle law held at their values, the
+    /// pairwise problem on raised overlaps, whose iterations and checks cost a pairwise
+    /// law's; handing over.
+    HeldGammas,
 }
 
 /// Neighbour-list rebuilds within one solve before it gives up.
