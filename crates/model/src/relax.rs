@@ -196,7 +196,7 @@ impl Fire {
         let mut check =
             |fire: &mut Self, centers: &[Vec3], shift: &mut [Real], weights: &mut GammaWeights| {
                 let (e, ratio, energy) = match accepted {
-                    Some(accepted) if !fire.iterations.is_multiple_of(PROGRESS_EVERY) => {
+                    Some(accepted) if !fire.reports_progress() => {
                         let (force_sum, closed) = forces(
                             scene,
                             law,
@@ -245,7 +245,7 @@ impl Fire {
                 let m = self.errors.len() - 1;
                 let progressed = m < self.window_start + window
                     || self.errors[m] < cfg.min_reduction * self.errors[m - window];
-                if self.iterations.is_multiple_of(PROGRESS_EVERY) {
+                if self.reports_progress() {
                     // At the level of the run log: a step at the onset of a large bed takes
                     // hours, and this is its sign of progress.
                     tracing::info!(
@@ -272,6 +272,12 @@ impl Fire {
                 }
             }
         }
+    }
+
+    /// Whether this iteration's check reports progress in the log: it then takes the
+    /// solver's full measure, with the energy.
+    fn reports_progress(&self) -> bool {
+        self.iterations.is_multiple_of(PROGRESS_EVERY)
     }
 
     /// Starts the dynamics afresh from rest, with a fresh progress window.
