@@ -164,6 +164,13 @@ pub struct Influence {
 pub trait NonlocalCoupling: Send + Sync + Debug {
     /// Cross influence W(cos theta) of a force on the particle, and dW/d(cos theta).
     fn cross(&self, particle: &Particle, cos_theta: Real) -> Influence;
+    /// W(cos theta) alone and whether it was clamped, without the derivative: what a
+    /// residual needs (the same values as [`NonlocalCoupling::cross`]'s). Default: through
+    /// `cross`.
+    fn cross_value(&self, particle: &Particle, cos_theta: Real) -> (Real, bool) {
+        let w = self.cross(particle, cos_theta);
+        (w.value, w.clamped)
+    }
     /// Self influence S(a/R) and dS/d(a/R).
     fn self_term(&self, particle: &Particle, a_over_r: Real) -> Influence;
     /// The form of the equations to solve.

@@ -113,6 +113,20 @@ impl<const N: usize> PiecewisePoly<N> {
         }
     }
 
+    /// The value alone at z, the same bits as [`PiecewisePoly::eval`]'s.
+    #[inline]
+    pub(crate) fn value(&self, z: Real) -> Real {
+        let u = (z - self.lo) * self.inv_h;
+        let i = (u as usize).min(self.coef.len() - 1);
+        let y = 2.0 * (u - i as Real) - 1.0;
+        let c = &self.coef[i];
+        let mut v = c[N - 1];
+        for j in (0..N - 1).rev() {
+            v = v * y + c[j];
+        }
+        v
+    }
+
     /// Value and derivative at z (extrapolates from the end panels outside [lo, hi]).
     #[inline]
     pub(crate) fn eval(&self, z: Real) -> (Real, Real) {
@@ -299,22 +313,36 @@ impl CrossKernel {
         }
         let x = if cos_theta < -1.0 { -1.0 } else { cos_theta };
         let s = (0.5 * (1.0 - x)).sqrt();
-        let (k, dk_ds) = self.eval_s(s);
+        let (k, dk_ds, inv_s) = self.eval_s(s);
         KernelValue {
             k,
-            dk_dcos: -0.25 * dk_ds / s,
+            // One division per evaluation, shared with k's 1/s term.
+            dk_dcos: -0.25 * dk_ds * inv_s,
             clamped: false,
         }
     }
 
-    /// (k, dk/ds) from the table, s = sin(theta/2) >= s_min.
+    /// k alone at `cos_theta`, and whether it was clamped: [`CrossKernel::eval`]'s `k` and
+    /// `clamped`, the same bits, without the derivative (what a residual needs).
     #[inline]
-    fn eval_s(&self, s: Real) -> (Real, Real) {
+    pub fn value(&self, cos_theta: Real) -> (Real, bool) {
+        if cos_theta > self.cos_max {
+            return (self.at_clamp.k, true);
+        }
+        let x = if cos_theta < -1.0 { -1.0 } else { cos_theta };
+        let s = (0.5 * (1.0 - x)).sqrt();
+        let k = self.c0_8pi * (1.0 / s) - self.c1_4pi * s.ln() + self.table.value(s);
+        (k, false)
+    }
+
+    /// (k, dk/ds, 1/s) from the table, s = sin(theta/2) >= s_min.
+    #[inline]
+    fn eval_s(&self, s: Real) -> (Real, Real, Real) {
         let (t, dt) = self.table.eval(s);
         let inv_s = 1.0 / s;
         let k = self.c0_8pi * inv_s - self.c1_4pi * s.ln() + t;
         let dk_ds = -(self.c0_8pi * inv_s + self.c1_4pi) * inv_s + dt;
-        (k, dk_ds)
+        (k, dk_ds, inv_s)
     }
 
     /// Reference evaluation without the table and without the small-angle clamp: the closed

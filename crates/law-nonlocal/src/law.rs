@@ -222,6 +222,12 @@ impl NonlocalCoupling for Nonlocal {
         }
     }
 
+    fn cross_value(&self, particle: &Particle, cos_theta: Real) -> (Real, bool) {
+        self.with_tables(particle.material.poisson_ratio, |t| {
+            t.kernel.value(cos_theta)
+        })
+    }
+
     fn self_term(&self, particle: &Particle, a_over_r: Real) -> Influence {
         let s = self.with_tables(particle.material.poisson_ratio, |t| {
             t.self_term.eval(a_over_r)

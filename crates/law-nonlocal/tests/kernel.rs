@@ -293,3 +293,20 @@ fn independent_of_young_modulus_and_radius() {
         assert!((k - kernel.eval(x).k).abs() < 1e-10, "E {e} R {r}: {k}");
     }
 }
+
+/// The value-only evaluation gives the full evaluation's k and clamp flag, bit for bit, over
+/// every angle, below the clamp and past the ends of [-1, 1].
+#[test]
+fn value_alone_is_the_full_evaluations_value_bit_for_bit() {
+    for nu in [0.0, 0.35, 0.45, 0.5] {
+        let kernel = CrossKernel::new(nu);
+        let n = 20_001;
+        for i in 0..=n {
+            let c = -1.0001 + 2.0002 * i as Real / n as Real;
+            let full = kernel.eval(c);
+            let (k, clamped) = kernel.value(c);
+            assert_eq!(k.to_bits(), full.k.to_bits(), "nu {nu}, cos {c}");
+            assert_eq!(clamped, full.clamped, "nu {nu}, cos {c}");
+        }
+    }
+}

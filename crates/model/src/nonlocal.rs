@@ -502,12 +502,12 @@ impl NonlocalLayout {
                             continue;
                         }
                         let mu = e_c.dot(&e_k);
-                        let w = nl.cross(&pp, mu);
-                        if w.clamped {
+                        let (w, clamped) = nl.cross_value(&pp, mu);
+                        if clamped {
                             tot.clamped += 1;
                             tot.clamped_particle.get_or_insert(p as u32);
                         }
-                        let coef = w.value - sigma * s.value * mu;
+                        let coef = w - sigma * s.value * mu;
                         value -= f * p_k * coef;
                         if let Some(wt) = weights.as_deref_mut() {
                             wt.cols.push(k as u32);
