@@ -37,6 +37,15 @@ fn bench(c: &mut Criterion) {
             acc
         })
     });
+    group.bench_function("cross_kernel_value_x1024", |b| {
+        b.iter(|| {
+            let mut acc = 0.0;
+            for &x in black_box(&cosines) {
+                acc += kernel.value(x).0;
+            }
+            acc
+        })
+    });
     group.bench_function("self_term_eval_x1024", |b| {
         b.iter(|| {
             let mut acc = 0.0;

@@ -10,10 +10,11 @@
 //! `R(s) = int_0^1 rho(t) (G(x,t) - 1 - x t)/t dt`, `G = (1 - 2xt + t^2)^(-1/2)` the Legendre
 //! generating function. `rho(1) = 0`, so the integrand is bounded; its only feature is a kink of
 //! width ~2s at t = 1, which a Gauss rule graded geometrically towards t = 1 resolves to roundoff.
-//! [`CrossKernel::new`] tabulates the smooth part
-//! `T(s) = 4 pi k - C0/(2s) + C1 ln s` on `s in [sin(THETA_MIN/2), 1]` as piecewise Chebyshev
-//! interpolants (32 panels, degree 8) stored as local monomials; [`CrossKernel::eval`] costs a
-//! square root, a logarithm, a division and two interleaved Horner chains.
+//! [`CrossKernel::new`] tabulates k itself on `s in [sin(THETA_MIN/2), 1]` as piecewise
+//! Chebyshev interpolants of degree 8 stored as local monomials, on 8 panels per binade of s
+//! (48 in all), so that the pole and the logarithm at s = 0 are resolved alike in every
+//! binade; [`CrossKernel::value`] costs a square root and a Horner chain (the panel is read
+//! off the bits of s), [`CrossKernel::eval`] a division and a second, interleaved chain more.
 //! docs/laws/nonlocal-kernel.md gives the derivation, the measured accuracy and the cost.
 
 use crate::modes::{ModeFractions, gauss_legendre};
@@ -33,8 +34,9 @@ const QUAD_POINTS: usize = 16;
 const LOW_LEVELS_MAX: usize = 60;
 /// Deepest geometric level towards t = 1 (panel width 2^-HIGH_LEVELS).
 const HIGH_LEVELS: usize = 40;
-/// Panels of the piecewise table of T(s).
-const TABLE_PANELS: usize = 32;
+/// Panels of the table of k(s) in each binade [2^e, 2^(e+1)) of s, as a power of two: the
+/// panel is then read off the leading bits of s's mantissa.
+const LOG2_PANELS_PER_BINADE: u32 = 3;
 /// Coefficients per panel (degree + 1).
 const TABLE_COEFFS: usize = 9;
 
@@ -113,20 +115,6 @@ impl<const N: usize> PiecewisePoly<N> {
         }
     }
 
-    /// The value alone at z, the same bits as [`PiecewisePoly::eval`]'s.
-    #[inline]
-    pub(crate) fn value(&self, z: Real) -> Real {
-        let u = (z - self.lo) * self.inv_h;
-        let i = (u as usize).min(self.coef.len() - 1);
-        let y = 2.0 * (u - i as Real) - 1.0;
-        let c = &self.coef[i];
-        let mut v = c[N - 1];
-        for j in (0..N - 1).rev() {
-            v = v * y + c[j];
-        }
-        v
-    }
-
     /// Value and derivative at z (extrapolates from the end panels outside [lo, hi]).
     #[inline]
     pub(crate) fn eval(&self, z: Real) -> (Real, Real) {
@@ -143,6 +131,94 @@ impl<const N: usize> PiecewisePoly<N> {
         }
         (v, 2.0 * self.inv_h * d)
     }
+}
+
+/// Piecewise polynomial of s on (0, 1] with panels graded by binade: each [2^e, 2^(e+1)),
+/// from the binade of `lo` up to [1/2, 1], is cut into 2^[`LOG2_PANELS_PER_BINADE`] equal
+/// panels, on each the local monomials of a Chebyshev interpolant as in [`PiecewisePoly`].
+/// The panel and its local coordinate are read off the bits of s, without a logarithm or a
+/// division, and a function with a pole or a logarithm at s = 0 is resolved to the same
+/// relative accuracy in every binade.
+#[derive(Clone, Debug)]
+pub(crate) struct GradedPoly<const N: usize> {
+    /// Exponent of the lowest binade.
+    e_min: i32,
+    coef: Vec<[Real; N]>,
+}
+
+impl<const N: usize> GradedPoly<N> {
+    /// Interpolates `f` on the binades from that of `lo` (> 0) up to 1.
+    pub(crate) fn interpolate(lo: Real, mut f: impl FnMut(Real) -> Real) -> Self {
+        let e_min = exponent(lo);
+        let coef = (e_min..0)
+            .flat_map(|e| {
+                let start = Real::powi(2.0, e);
+                PiecewisePoly::<N>::interpolate(
+                    start,
+                    2.0 * start,
+                    1 << LOG2_PANELS_PER_BINADE,
+                    &mut f,
+                )
+                .coef
+            })
+            .collect();
+        Self { e_min, coef }
+    }
+
+    /// The panel of s, its local coordinate y in [-1, 1] and dy/ds. s = 1 is the top end of
+    /// the last panel; NaN gives a NaN coordinate.
+    #[inline]
+    fn locate(&self, s: Real) -> (&[Real; N], Real, Real) {
+        const PANELS: Real = (1u64 << LOG2_PANELS_PER_BINADE) as Real;
+        let e = exponent(s);
+        if e >= 0 {
+            // s = 1 (or NaN): the last panel, whose width is 2^-1 / PANELS.
+            let last = &self.coef[self.coef.len() - 1];
+            return (last, 1.0 + 4.0 * PANELS * (s - 1.0), 4.0 * PANELS);
+        }
+        debug_assert!(e >= self.e_min, "s = {s} below the table");
+        let bits = s.to_bits();
+        let mantissa = bits & ((1 << 52) - 1);
+        let panel = (mantissa >> (52 - LOG2_PANELS_PER_BINADE)) as usize;
+        // The fraction of the panel, exactly: the mantissa bits below the panel's.
+        let within = (mantissa << LOG2_PANELS_PER_BINADE) & ((1 << 52) - 1);
+        let t = Real::from_bits(within | 1.0_f64.to_bits()) - 1.0;
+        let index = ((e - self.e_min).max(0) as usize) << LOG2_PANELS_PER_BINADE | panel;
+        // dy/ds = 2 PANELS / 2^e, 2^-e exactly from its exponent bits.
+        let inv_width = Real::from_bits(((1023 - e) as u64) << 52);
+        (&self.coef[index], 2.0 * t - 1.0, 2.0 * PANELS * inv_width)
+    }
+
+    /// The value at s in [2^e_min, 1].
+    #[inline]
+    pub(crate) fn value(&self, s: Real) -> Real {
+        let (c, y, _) = self.locate(s);
+        let mut v = c[N - 1];
+        for j in (0..N - 1).rev() {
+            v = v * y + c[j];
+        }
+        v
+    }
+
+    /// Value and derivative at s in [2^e_min, 1]; the value has the bits of
+    /// [`GradedPoly::value`]'s.
+    #[inline]
+    pub(crate) fn eval(&self, s: Real) -> (Real, Real) {
+        let (c, y, dy_ds) = self.locate(s);
+        let mut v = c[N - 1];
+        let mut d = 0.0;
+        for j in (0..N - 1).rev() {
+            d = d * y + v;
+            v = v * y + c[j];
+        }
+        (v, d * dy_ds)
+    }
+}
+
+/// The binary exponent of a positive normal number: s in [2^e, 2^(e+1)).
+#[inline]
+fn exponent(s: Real) -> i32 {
+    ((s.to_bits() >> 52) & 0x7ff) as i32 - 1023
 }
 
 /// The exact remainder `R(s) = sum_{n>=2} r_n P_n(1 - 2 s^2)` by its integral representation,
@@ -240,19 +316,15 @@ impl Remainder {
 
 /// The cross kernel k(theta, nu) of one material, tabulated once (physics.md 4.2).
 ///
-/// Build cost about 0.35 ms, evaluation about 17 ns (see
+/// Build cost about 0.8 ms, evaluation about 13 ns, 8.5 ns for the value alone (see
 /// docs/laws/nonlocal-kernel.md). k depends on nu only: the displacement is `P k / (E R)`.
 #[derive(Clone, Debug)]
 pub struct CrossKernel {
     nu: Real,
-    /// C0 / (8 pi): coefficient of 1/s in k.
-    c0_8pi: Real,
-    /// C1 / (4 pi): coefficient of -ln s in k.
-    c1_4pi: Real,
     /// cos(THETA_MIN_DEG).
     cos_max: Real,
-    /// T(s) / (4 pi) on [s_min, 1].
-    table: PiecewisePoly<TABLE_COEFFS>,
+    /// k(s) on [s_min, 1], pole and logarithm included.
+    table: GradedPoly<TABLE_COEFFS>,
     /// Value returned below the minimum angle.
     at_clamp: KernelValue,
     /// Exact remainder, for [`CrossKernel::eval_exact`].
@@ -269,13 +341,12 @@ impl CrossKernel {
         let fractions = ModeFractions::new(nu);
         let remainder = Remainder::new(&fractions);
         let s_min = (0.5 * THETA_MIN_DEG.to_radians()).sin();
-        let table = PiecewisePoly::interpolate(s_min, 1.0, TABLE_PANELS, |s| {
-            smooth_part(&fractions, nu, s, remainder.eval(s)).0 / (4.0 * PI)
+        let table = GradedPoly::interpolate(s_min, |s| {
+            let t = smooth_part(&fractions, nu, s, remainder.eval(s)).0;
+            (fractions.c0 / (2.0 * s) - fractions.c1() * s.ln() + t) / (4.0 * PI)
         });
         let mut kernel = Self {
             nu,
-            c0_8pi: fractions.c0 / (8.0 * PI),
-            c1_4pi: fractions.c1() / (4.0 * PI),
             cos_max: THETA_MIN_DEG.to_radians().cos(),
             table,
             at_clamp: KernelValue {
@@ -313,36 +384,30 @@ impl CrossKernel {
         }
         let x = if cos_theta < -1.0 { -1.0 } else { cos_theta };
         let s = (0.5 * (1.0 - x)).sqrt();
-        let (k, dk_ds, inv_s) = self.eval_s(s);
+        let (k, dk_ds) = self.eval_s(s);
         KernelValue {
             k,
-            // One division per evaluation, shared with k's 1/s term.
-            dk_dcos: -0.25 * dk_ds * inv_s,
+            dk_dcos: -0.25 * dk_ds / s,
             clamped: false,
         }
     }
 
     /// k alone at `cos_theta`, and whether it was clamped: [`CrossKernel::eval`]'s `k` and
-    /// `clamped`, the same bits, without the derivative (what a residual needs).
+    /// `clamped`, the same bits, without the derivative (what a residual needs): a square
+    /// root and one Horner chain.
     #[inline]
     pub fn value(&self, cos_theta: Real) -> (Real, bool) {
         if cos_theta > self.cos_max {
             return (self.at_clamp.k, true);
         }
         let x = if cos_theta < -1.0 { -1.0 } else { cos_theta };
-        let s = (0.5 * (1.0 - x)).sqrt();
-        let k = self.c0_8pi * (1.0 / s) - self.c1_4pi * s.ln() + self.table.value(s);
-        (k, false)
+        (self.table.value((0.5 * (1.0 - x)).sqrt()), false)
     }
 
-    /// (k, dk/ds, 1/s) from the table, s = sin(theta/2) >= s_min.
+    /// (k, dk/ds) from the table, s = sin(theta/2) >= s_min.
     #[inline]
-    fn eval_s(&self, s: Real) -> (Real, Real, Real) {
-        let (t, dt) = self.table.eval(s);
-        let inv_s = 1.0 / s;
-        let k = self.c0_8pi * inv_s - self.c1_4pi * s.ln() + t;
-        let dk_ds = -(self.c0_8pi * inv_s + self.c1_4pi) * inv_s + dt;
-        (k, dk_ds, inv_s)
+    fn eval_s(&self, s: Real) -> (Real, Real) {
+        self.table.eval(s)
     }
 
     /// Reference evaluation without the table and without the small-angle clamp: the closed
@@ -380,4 +445,40 @@ pub(crate) fn smooth_part(
     let t = -(1.0 - 2.0 * nu) - fr.c0 * (1.0 + x) - c1 * (x + s.ln_1p()) + r;
     let dt = 4.0 * s * (fr.c0 + c1) - c1 / (1.0 + s) + dr;
     (t, dt)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A pole and a logarithm at 0, interpolated on the graded panels, to round-off in every
+    /// binade: at the binades' and the panels' ends (where the bits of s change panel), in
+    /// between, and at s = 1, with the derivative.
+    #[test]
+    fn graded_panels_resolve_a_pole_and_a_logarithm_in_every_binade() {
+        let f = |s: Real| 1.0 / s - 3.0 * s.ln() + s * s;
+        let df = |s: Real| -1.0 / (s * s) - 3.0 / s + 2.0 * s;
+        let lo = 0.02;
+        let table = GradedPoly::<TABLE_COEFFS>::interpolate(lo, f);
+        let mut points: Vec<Real> = (0..=10_000)
+            .map(|i| lo * (1.0 / lo).powf(Real::from(i) / 10_000.0))
+            .collect();
+        for e in -5..0 {
+            for p in 0..8 {
+                let edge = Real::powi(2.0, e) * (1.0 + Real::from(p) / 8.0);
+                points.extend([edge, edge.next_down(), edge.next_up()]);
+            }
+        }
+        points.push(1.0);
+        let (mut worst, mut worst_d): (Real, Real) = (0.0, 0.0);
+        for s in points.into_iter().filter(|&s| (lo..=1.0).contains(&s)) {
+            let (v, d) = table.eval(s);
+            assert_eq!(v.to_bits(), table.value(s).to_bits(), "s {s}");
+            worst = worst.max((v - f(s)).abs() / f(s).abs());
+            worst_d = worst_d.max((d - df(s)).abs() / df(s).abs());
+        }
+        assert!(worst < 1e-13, "value: {worst:e}");
+        assert!(worst_d < 1e-10, "derivative: {worst_d:e}");
+        assert!(table.value(Real::NAN).is_nan());
+    }
 }
