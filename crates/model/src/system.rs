@@ -525,9 +525,12 @@ impl System {
             }
             // Resume after a rebuild while the iterations spent stay within one solve's budget.
             let within = iterations < newton.config.max_iterations && rebuilds < MAX_REBUILDS;
-            // Newton stagnating in a rearranging bed: back to relaxation, a few times.
+            // Newton stagnating in a rearranging bed, or finding no descent even at its
+            // largest damping (the coupled problem's merit, the squared residual, has no
+            // descent along a damped step where its Jacobian is far from symmetric): back
+            // to relaxation, a few times.
             if within
-                && outcome.status == Status::Stagnated
+                && matches!(outcome.status, Status::Stagnated | Status::LineSearchFailed)
                 && stagnations < MAX_STAGNATION_RELAXATIONS
                 && self.relaxes()
             {
