@@ -122,13 +122,7 @@ impl<const N: usize> PiecewisePoly<N> {
         // `as` saturates (NaN -> 0), so the index is always valid.
         let i = (u as usize).min(self.coef.len() - 1);
         let y = 2.0 * (u - i as Real) - 1.0;
-        let c = &self.coef[i];
-        let mut v = c[N - 1];
-        let mut d = 0.0;
-        for j in (0..N - 1).rev() {
-            d = d * y + v;
-            v = v * y + c[j];
-        }
+        let (v, d) = horner(&self.coef[i], y);
         (v, 2.0 * self.inv_h * d)
     }
 }
@@ -193,11 +187,7 @@ impl<const N: usize> GradedPoly<N> {
     #[inline]
     pub(crate) fn value(&self, s: Real) -> Real {
         let (c, y, _) = self.locate(s);
-        let mut v = c[N - 1];
-        for j in (0..N - 1).rev() {
-            v = v * y + c[j];
-        }
-        v
+        horner_value(c, y)
     }
 
     /// Value and derivative at s in [2^e_min, 1]; the value has the bits of
@@ -205,14 +195,32 @@ impl<const N: usize> GradedPoly<N> {
     #[inline]
     pub(crate) fn eval(&self, s: Real) -> (Real, Real) {
         let (c, y, dy_ds) = self.locate(s);
-        let mut v = c[N - 1];
-        let mut d = 0.0;
-        for j in (0..N - 1).rev() {
-            d = d * y + v;
-            v = v * y + c[j];
-        }
+        let (v, d) = horner(c, y);
         (v, d * dy_ds)
     }
+}
+
+/// `sum c[j] y^j` and its derivative in y, by two interleaved Horner chains; the value has
+/// the bits of [`horner_value`]'s.
+#[inline]
+fn horner<const N: usize>(c: &[Real; N], y: Real) -> (Real, Real) {
+    let mut v = c[N - 1];
+    let mut d = 0.0;
+    for j in (0..N - 1).rev() {
+        d = d * y + v;
+        v = v * y + c[j];
+    }
+    (v, d)
+}
+
+/// `sum c[j] y^j` alone, by Horner's chain.
+#[inline]
+fn horner_value<const N: usize>(c: &[Real; N], y: Real) -> Real {
+    let mut v = c[N - 1];
+    for j in (0..N - 1).rev() {
+        v = v * y + c[j];
+    }
+    v
 }
 
 /// The binary exponent of a positive normal number: s in [2^e, 2^(e+1)).
