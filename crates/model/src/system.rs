@@ -810,8 +810,9 @@ enum Relaxation {
 /// Neighbour-list rebuilds within one solve before it gives up.
 const MAX_REBUILDS: usize = 200;
 
-/// Times one solve goes back from a stagnated Newton iteration to FIRE relaxation. Measured
-/// on the 1,000-sphere default scene: 5 turns 57 s with 3 step cuts into 41 s with none.
+/// Times one solve goes back to FIRE relaxation from a Newton run that stagnated or whose
+/// line search found no descent. Measured on the 1,000-sphere default scene (stagnation
+/// alone): 5 turns 57 s with 3 step cuts into 41 s with none.
 const MAX_STAGNATION_RELAXATIONS: usize = 5;
 
 /// Newton solves of the positions at fixed gammas in one solve of a per-particle law (see
