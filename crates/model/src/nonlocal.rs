@@ -611,19 +611,39 @@ impl ClosedSides {
 }
 
 impl NonlocalLayout {
+    /// Gathered in one pass over the candidates in order, each closed one written to both
+    /// its particles (a counting sort): the same items in the same order as walking each
+    /// particle's sides, whose contacts are in increasing order too, without the random
+    /// reads of the candidates' records that walk makes.
     fn closed_sides(&self, list: &ContactList, geo: &[Geo]) -> ClosedSides {
-        let mut start = Vec::with_capacity(self.sides.len() + 1);
-        let mut items = Vec::new();
-        for (p, sides) in self.sides.iter().enumerate() {
-            start.push(items.len());
-            for side in sides {
-                let k = side.contact;
-                if geo[k].p > 0.0 {
-                    items.push((k as u32, direction(list, geo, k, p).0, geo[k].p));
+        let n = self.sides.len();
+        let mut start = vec![0; n + 1];
+        for (c, g) in list.contacts.iter().zip(geo) {
+            if g.p > 0.0 {
+                start[c.i as usize + 1] += 1;
+                if let Other::Particle(j) = c.other {
+                    start[j as usize + 1] += 1;
                 }
             }
         }
-        start.push(items.len());
+        for p in 0..n {
+            start[p + 1] += start[p];
+        }
+        let mut next = start[..n].to_vec();
+        let mut items = vec![(0, Vec3::zeros(), 0.0); start[n]];
+        for (k, (c, g)) in list.contacts.iter().zip(geo).enumerate() {
+            if g.p > 0.0 {
+                // As `direction`: from i (or to a wall) the contact is at -n, from j at +n.
+                let i = c.i as usize;
+                items[next[i]] = (k as u32, -g.n, g.p);
+                next[i] += 1;
+                if let Other::Particle(j) = c.other {
+                    let j = j as usize;
+                    items[next[j]] = (k as u32, g.n, g.p);
+                    next[j] += 1;
+                }
+            }
+        }
         ClosedSides { start, items }
     }
 }

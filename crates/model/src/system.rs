@@ -249,13 +249,37 @@ impl System {
         if self.nonlocal.is_none() {
             return;
         }
-        let map: std::collections::HashMap<(u32, Other), Real> =
-            by_contact.iter().map(|&(i, o, g)| ((i, o), g)).collect();
+        // The candidates' order: particle pairs by (i, j), then walls by (i, wall).
+        let key = |i: u32, o: Other| match o {
+            Other::Particle(j) => (0, i, j),
+            Other::Wall(w) => (1, i, w),
+        };
+        let sorted = by_contact
+            .windows(2)
+            .all(|w| key(w[0].0, w[0].1) < key(w[1].0, w[1].1));
+        if !sorted {
+            // A state from elsewhere, in another order.
+            let map: std::collections::HashMap<(u32, Other), Real> =
+                by_contact.iter().map(|&(i, o, g)| ((i, o), g)).collect();
+            self.gammas = self
+                .list
+                .contacts
+                .iter()
+                .map(|c| map.get(&(c.i, c.other)).copied().unwrap_or(0.0))
+                .collect();
+            return;
+        }
+        // Both lists in the candidates' order (every rebuild): one merge, no hashing.
+        let mut from = by_contact.iter().peekable();
         self.gammas = self
             .list
             .contacts
             .iter()
-            .map(|c| map.get(&(c.i, c.other)).copied().unwrap_or(0.0))
+            .map(|c| {
+                let k = key(c.i, c.other);
+                while from.next_if(|g| key(g.0, g.1) < k).is_some() {}
+                from.next_if(|g| key(g.0, g.1) == k).map_or(0.0, |g| g.2)
+            })
             .collect();
     }
 

@@ -357,3 +357,34 @@ fn relaxation_checks_skip_candidates_no_gamma_can_close() {
     // beyond the margin).
     assert_eq!(weights_against_the_exact_right_hand_side(&scene), 4);
 }
+
+/// A restored state gives each candidate its own gamma whatever the order of the saved
+/// entries (a rebuild's are in the candidates' order and merge; others go through a map),
+/// and zero to a candidate the state does not name.
+#[test]
+fn restored_gammas_follow_their_contacts_in_any_order() {
+    let mut solved = boxed(Box::new(Nonlocal::new(NonlocalForm::SelfTerm, 1.0)));
+    let rep = solved.solve(&Newton::default(), &mut LinearSolvers::default());
+    assert!(rep.outcome.converged(), "{:?}", rep.outcome);
+    let state = solved.save_state();
+    let nonzero = state.gammas.iter().filter(|g| g.2 != 0.0).count();
+    assert!(nonzero >= 8, "{nonzero} nonzero gammas");
+    let restored = |gammas: Vec<(u32, Other, Real)>| {
+        let mut s = boxed(Box::new(Nonlocal::new(NonlocalForm::SelfTerm, 1.0)));
+        s.restore_state(&grainpress_model::State {
+            gammas,
+            ..state.clone()
+        });
+        s.save_state().gammas
+    };
+    assert_eq!(restored(state.gammas.clone()), state.gammas);
+    let mut reversed = state.gammas.clone();
+    reversed.reverse();
+    assert_eq!(restored(reversed), state.gammas);
+    // Every other entry dropped, in order and reversed: those candidates start from zero.
+    let mut want = state.gammas.clone();
+    want.iter_mut().step_by(2).for_each(|g| g.2 = 0.0);
+    let kept: Vec<_> = state.gammas.iter().skip(1).step_by(2).copied().collect();
+    assert_eq!(restored(kept.clone()), want);
+    assert_eq!(restored(kept.into_iter().rev().collect()), want);
+}
