@@ -3,7 +3,7 @@
 //! (`grainpress_solver::gmres`).
 //!
 //! ```text
-//! cargo run --release -p grainpress-driver --example coupled_solve -- <checkpoint.json> [lu | solve SECONDS]
+//! cargo run --release -p grainpress-driver --example coupled_solve -- <checkpoint.json> [lu | solve SECONDS | residual]
 //! ```
 //!
 //! Reads the state of a die run (its `checkpoint.json`: positions and walls, in balance under
@@ -15,7 +15,9 @@
 //! residual and the peak memory after each solver (the LU runs last, so its figure includes
 //! GMRES's). With `solve SECONDS`, it then solves the nonlocal equilibrium at the walls of
 //! the checkpoint as a load step does (FIRE with following gammas, then the coupled Newton
-//! with `solver.linear = "auto"`), for at most that long, and prints its report. Set
+//! with `solver.linear = "auto"`), for at most that long, and prints its report. With
+//! `residual`, it only times 15 evaluations of the residual alone (what relaxation's checks
+//! and Newton's line search take) and prints their median and fastest. Set
 //! `RAYON_NUM_THREADS=1` to measure one core.
 
 #![allow(clippy::print_stdout)] // printing the measurements is this example's job
@@ -64,6 +66,9 @@ fn main() -> anyhow::Result<()> {
     let t = Instant::now();
     let mut system = System::new(scene, law, SystemConfig::default());
     system.restore_state(&checkpoint.state);
+    if mode.as_deref() == Some("residual") {
+        return time_residual(&system);
+    }
     one_solve(&system, with_lu, t)?;
     if let Some(limit) = solve_for {
         let section = grainpress_driver::config::SolverSection::default();
@@ -99,6 +104,28 @@ fn main() -> anyhow::Result<()> {
             grainpress_driver::output::peak_rss_bytes() >> 20
         );
     }
+    Ok(())
+}
+
+/// The residual alone, evaluated 15 times: median and fastest.
+fn time_residual(system: &System) -> anyhow::Result<()> {
+    let mut problem = system.problem();
+    let u = system.unknowns();
+    let mut r = vec![0.0; u.len()];
+    let mut times: Vec<f64> = (0..15)
+        .map(|_| {
+            let t = Instant::now();
+            std::hint::black_box(problem.evaluate(&u, &mut r, None).error);
+            t.elapsed().as_secs_f64()
+        })
+        .collect();
+    times.sort_by(f64::total_cmp);
+    println!(
+        "{} unknowns: residual {:.1} ms median, {:.1} ms fastest",
+        u.len(),
+        1e3 * times[7],
+        1e3 * times[0]
+    );
     Ok(())
 }
 

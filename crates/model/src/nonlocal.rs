@@ -25,7 +25,7 @@ use grainpress_contact::{ContactLaw, NonlocalCoupling, NonlocalForm, Particle};
 use grainpress_core::{Mat3, Real, Vec3};
 use grainpress_solver::{CscPattern, NodeGeometry};
 
-use crate::contacts::{ContactList, Other};
+use crate::contacts::{Contact, ContactList, Other};
 use crate::pairwise::{pair_stiffness, wall_stiffness};
 use crate::scene::Scene;
 use crate::system::Tangent;
@@ -48,6 +48,29 @@ pub struct NonlocalLayout {
     /// Number of candidate contacts (gamma unknowns).
     contacts: usize,
     plan: std::cell::OnceCell<Plan>,
+    /// How a residual's gamma rows are split over threads.
+    split: RowSplit,
+}
+
+/// From how many candidates on a residual's gamma rows are taken on rayon's threads, in
+/// chunks of how many (fixed, so the chunks, and with them every result, do not depend on
+/// the number of threads).
+#[derive(Debug, Clone, Copy)]
+struct RowSplit {
+    from: usize,
+    chunk: usize,
+}
+
+impl Default for RowSplit {
+    /// From 20,000 candidates, a residual of several milliseconds against a hand-off of tens
+    /// of microseconds; smaller beds (the default scene's 2,000 spheres have about 12,000)
+    /// keep the serial pass and its timings.
+    fn default() -> Self {
+        Self {
+            from: 20_000,
+            chunk: 4_096,
+        }
+    }
 }
 
 /// The recorded pattern and where each emitted triplet goes.
@@ -126,7 +149,7 @@ impl Sink<'_> {
 /// directions and contact radii of the state it was taken at. Relaxation updates the gammas
 /// through it at every iteration and retakes it at every convergence check: the weights
 /// change with the angles and contact radii, slowly, while the forces change at once.
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct GammaWeights {
     /// Start of each contact's row in `cols`/`values`.
     row_ptr: Vec<usize>,
@@ -164,7 +187,7 @@ impl GammaWeights {
 }
 
 /// Totals of one evaluation.
-#[derive(Clone, Copy, Debug, Default)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct NonlocalTotals {
     /// Sum of forces of closed contacts.
     pub force_sum: Real,
@@ -202,6 +225,7 @@ impl NonlocalLayout {
             offset: 3 * n_particles,
             contacts: list.len(),
             plan: std::cell::OnceCell::new(),
+            split: RowSplit::default(),
         }
     }
 
@@ -354,45 +378,47 @@ impl NonlocalLayout {
         let gamma = |c: usize| u[off + c];
         let mut tot = NonlocalTotals::default();
         r.iter_mut().for_each(|v| *v = 0.0);
-        // Pass 1: geometry and forces of every candidate.
-        let geo: Vec<Geo> = list
-            .contacts
-            .iter()
-            .enumerate()
-            .map(|(ci, c)| {
-                let i = c.i as usize;
-                let xi = x(i);
-                let mut g = match c.other {
-                    Other::Particle(j) => {
-                        let d = xi - x(j as usize);
-                        let dist = d.norm();
-                        Geo {
-                            h_geom: scene.radii[i] + scene.radii[j as usize] - dist,
-                            n: if dist > 0.0 { d / dist } else { Vec3::z() },
-                            dist: dist.max(Real::MIN_POSITIVE),
-                            ..Default::default()
-                        }
+        // Pass 1: geometry and forces of every candidate (on rayon's threads for a large
+        // list: each candidate's own, in order either way).
+        let geo_of = |(ci, c): (usize, &Contact)| {
+            let i = c.i as usize;
+            let xi = x(i);
+            let mut g = match c.other {
+                Other::Particle(j) => {
+                    let d = xi - x(j as usize);
+                    let dist = d.norm();
+                    Geo {
+                        h_geom: scene.radii[i] + scene.radii[j as usize] - dist,
+                        n: if dist > 0.0 { d / dist } else { Vec3::z() },
+                        dist: dist.max(Real::MIN_POSITIVE),
+                        ..Default::default()
                     }
-                    Other::Wall(w) => {
-                        let wall = &scene.walls[w as usize];
-                        Geo {
-                            h_geom: scene.radii[i] - wall.signed_distance(&xi),
-                            n: wall.normal_at(&xi),
-                            hess: wall.distance_hessian(&xi),
-                            ..Default::default()
-                        }
+                }
+                Other::Wall(w) => {
+                    let wall = &scene.walls[w as usize];
+                    Geo {
+                        h_geom: scene.radii[i] - wall.signed_distance(&xi),
+                        n: wall.normal_at(&xi),
+                        hess: wall.distance_hessian(&xi),
+                        ..Default::default()
                     }
-                };
-                let h = g.h_geom + gamma(ci);
-                let f = law.normal_force(&c.pair, h);
-                let (a, da) = law.contact_radius(&c.pair, h);
-                g.p = f.force;
-                g.k = f.stiffness;
-                g.a = a;
-                g.da = da;
-                g
-            })
-            .collect();
+                }
+            };
+            let h = g.h_geom + gamma(ci);
+            let f = law.normal_force(&c.pair, h);
+            let (a, da) = law.contact_radius(&c.pair, h);
+            g.p = f.force;
+            g.k = f.stiffness;
+            g.a = a;
+            g.da = da;
+            g
+        };
+        let geo: Vec<Geo> = if list.len() >= self.split.from && rayon::current_num_threads() > 1 {
+            use rayon::prelude::*;
+            list.contacts.par_iter().enumerate().map(geo_of).collect()
+        } else {
+            list.contacts.iter().enumerate().map(geo_of).collect()
+        };
         // A residual alone skips every derivative.
         let jacobian = !matches!(sink, Sink::None);
         // Pass 2: force rows (2a).
@@ -455,145 +481,263 @@ impl NonlocalLayout {
         // array, rather than looked up through the candidates (and their large records) for
         // every contact of the particle.
         let closed = (!jacobian).then(|| self.closed_sides(list, &geo));
-        for (ci, c) in list.contacts.iter().enumerate() {
-            let gc = &geo[ci];
-            let row = off + ci;
-            if let Some(w) = weights.as_deref_mut() {
-                w.row_ptr.push(w.cols.len());
-            }
-            let mut value = gamma(ci);
-            sink.push(row, row, kappa);
-            let mut sides = [None, None];
-            sides[0] = Some(c.i as usize);
-            if let Other::Particle(j) = c.other {
-                sides[1] = Some(j as usize);
-            }
-            if let Some(reach) = &reach
-                && gc.p <= 0.0
-                && gc.h_geom + sides.iter().flatten().map(|&p| reach[p]).sum::<Real>() < 0.0
-            {
-                // Open whatever its gamma: the row reads as if the right-hand side were
-                // zero (relaxation sets this gamma to zero, with empty weights).
-                r[row] = kappa * value;
-                continue;
-            }
-            for p in sides.into_iter().flatten() {
-                let pp = particle(scene, p);
-                let f = scale / (pp.material.young_modulus * pp.radius);
-                // Direction from p's centre to contact c, and its derivative data.
-                let (e_c, q_c) = direction(list, &geo, ci, p);
-                let alpha = gc.a / pp.radius;
-                let s = nl.self_term(&pp, alpha);
-                // d alpha / d h_c
-                let dalpha = gc.da / pp.radius;
-                let mut d_gamma_c = 0.0; // d(bracket)/d gamma_c, also d/dh_geom,c
-                // Self part (self-term form).
-                if sigma == 0.0 {
-                    value -= f * gc.p * s.value;
-                    if let Some(w) = weights.as_deref_mut() {
-                        w.own[ci] += f * s.value;
-                    }
-                    d_gamma_c += gc.k * s.value + gc.p * s.derivative * dalpha;
+        let rows = GammaRows {
+            sides: &self.sides,
+            scene,
+            nl,
+            list,
+            geo: &geo,
+            gammas: &u[off..],
+            offset: off,
+            kappa,
+            sigma,
+            scale,
+            jacobian,
+            reach,
+            closed,
+        };
+        if !jacobian && list.len() >= self.split.from && rayon::current_num_threads() > 1 {
+            let chunk = self.split.chunk;
+            rows.residual_rows_in_parallel(chunk, &mut r[off..], weights.as_deref_mut(), &mut tot);
+        } else {
+            for ci in 0..list.len() {
+                let entries = weights.as_deref_mut().map(|w| {
+                    w.row_ptr.push(w.cols.len());
+                    (&mut w.cols, &mut w.values)
+                });
+                let (value, own) = rows.row(ci, sink, entries, &mut tot);
+                if let Some(w) = weights.as_deref_mut() {
+                    w.own[ci] = own;
                 }
-                if let Some(closed) = &closed {
-                    for &(k, e_k, p_k) in closed.of(p) {
-                        let k = k as usize;
-                        if k == ci {
-                            continue;
-                        }
-                        let mu = e_c.dot(&e_k);
-                        let (w, clamped) = nl.cross_value(&pp, mu);
-                        if clamped {
-                            tot.clamped += 1;
-                            tot.clamped_particle.get_or_insert(p as u32);
-                        }
-                        let coef = w - sigma * s.value * mu;
-                        value -= f * p_k * coef;
-                        if let Some(wt) = weights.as_deref_mut() {
-                            wt.cols.push(k as u32);
-                            wt.values.push(f * coef);
-                        }
-                    }
-                    continue;
-                }
-                for side in &self.sides[p] {
-                    let k = side.contact;
-                    if k == ci {
-                        continue;
-                    }
-                    let gk = &geo[k];
-                    // An open contact adds nothing to the residual; a Jacobian still emits
-                    // its (zero) entries, to keep the recorded sequence.
-                    if !jacobian && gk.p <= 0.0 {
-                        continue;
-                    }
-                    let (e_k, q_k) = direction(list, &geo, k, p);
-                    let mu = e_c.dot(&e_k);
-                    let closed = gk.p > 0.0 || gk.k > 0.0;
-                    let (w, wd) = if closed {
-                        let w = nl.cross(&pp, mu);
-                        if w.clamped {
-                            tot.clamped += 1;
-                            tot.clamped_particle.get_or_insert(p as u32);
-                        }
-                        (w.value, w.derivative)
-                    } else {
-                        (0.0, 0.0)
-                    };
-                    let coef = w - sigma * s.value * mu;
-                    value -= f * gk.p * coef;
-                    if let Some(wt) = weights.as_deref_mut() {
-                        wt.cols.push(k as u32);
-                        wt.values.push(f * coef);
-                    }
-                    if !jacobian {
-                        continue;
-                    }
-                    // d/d gamma_k and d/dh_geom,k
-                    let d_pk = coef * gk.k;
-                    sink.push(row, off + k, -kappa * f * d_pk);
-                    // d/d mu
-                    let d_mu = gk.p * (wd - sigma * s.value);
-                    // d/d alpha_c (paper form)
-                    d_gamma_c += -sigma * gk.p * mu * s.derivative * dalpha;
-                    // Gradients with respect to centres: p, q_c (other body of c), q_k.
-                    let mut g_p = Vec3::zeros();
-                    let mut g_qc = Vec3::zeros();
-                    let mut g_qk = Vec3::zeros();
-                    // h_geom,k through P_k.
-                    dh_geom(list, &geo, k, p, d_pk, &mut g_p, &mut g_qk);
-                    // mu through e_c and e_k.
-                    de_dot(&geo, ci, q_c, &e_k, d_mu, &mut g_p, &mut g_qc);
-                    de_dot(&geo, k, q_k, &e_c, d_mu, &mut g_p, &mut g_qk);
-                    sink.vec_row(row, 3 * p, &(-g_p * (kappa * f)));
-                    // Other bodies: walls have no unknowns; emit anyway on p to keep the
-                    // sequence fixed (zero values).
-                    sink.vec_row(row, 3 * q_c.unwrap_or(p), &(-g_qc * (kappa * f)));
-                    sink.vec_row(row, 3 * q_k.unwrap_or(p), &(-g_qk * (kappa * f)));
-                }
-                if !jacobian {
-                    continue;
-                }
-                // Everything that depends on h_c: gamma_c and the centres of c.
-                sink.push(row, row, -kappa * f * d_gamma_c);
-                let mut g_i = Vec3::zeros();
-                let mut g_j = Vec3::zeros();
-                dh_geom_first(list, &geo, ci, d_gamma_c, &mut g_i, &mut g_j);
-                sink.vec_row(row, 3 * c.i as usize, &(-g_i * (kappa * f)));
-                let j_or_i = match c.other {
-                    Other::Particle(j) => j as usize,
-                    Other::Wall(_) => c.i as usize,
-                };
-                sink.vec_row(row, 3 * j_or_i, &(-g_j * (kappa * f)));
+                r[off + ci] = value;
             }
-            r[row] = kappa * value;
-            tot.gamma_residual = tot.gamma_residual.max(value.abs());
-            tot.gamma_force_residual = tot.gamma_force_residual.max(value.abs() * gc.k);
         }
         if let Some(w) = weights {
             w.row_ptr.push(w.cols.len());
         }
         tot
+    }
+}
+
+/// One chunk's rows of a parallel residual: residuals, own-force coefficients, weights
+/// (row starts within the chunk) and totals.
+#[derive(Default)]
+struct RowChunk {
+    r: Vec<Real>,
+    own: Vec<Real>,
+    row_ptr: Vec<usize>,
+    cols: Vec<u32>,
+    values: Vec<Real>,
+    tot: NonlocalTotals,
+}
+
+/// What the gamma rows (2b) of one evaluation read: the state, its per-candidate geometry,
+/// and for a residual the closed sides and the reach of each particle's loads.
+struct GammaRows<'a> {
+    /// Each particle's candidates ([`NonlocalLayout`]'s).
+    sides: &'a [Vec<Side>],
+    scene: &'a Scene,
+    nl: &'a dyn NonlocalCoupling,
+    list: &'a ContactList,
+    geo: &'a [Geo],
+    gammas: &'a [Real],
+    offset: usize,
+    kappa: Real,
+    sigma: Real,
+    scale: Real,
+    jacobian: bool,
+    reach: Option<Vec<Real>>,
+    closed: Option<ClosedSides>,
+}
+
+impl GammaRows<'_> {
+    /// The rows of a residual (no Jacobian), in chunks of `chunk` candidates on rayon's
+    /// threads, each chunk into its own arrays, joined in order: the same values, weights
+    /// and totals as one pass in order, whatever the number of threads.
+    fn residual_rows_in_parallel(
+        &self,
+        chunk: usize,
+        r: &mut [Real],
+        mut weights: Option<&mut GammaWeights>,
+        tot: &mut NonlocalTotals,
+    ) {
+        use rayon::prelude::*;
+        let n = self.list.len();
+        let want = weights.is_some();
+        let chunks: Vec<_> = (0..n)
+            .step_by(chunk)
+            .collect::<Vec<_>>()
+            .into_par_iter()
+            .map(|a| {
+                let b = (a + chunk).min(n);
+                let mut part = RowChunk::default();
+                for ci in a..b {
+                    part.row_ptr.push(part.cols.len());
+                    let entries = want.then_some((&mut part.cols, &mut part.values));
+                    let (value, own) = self.row(ci, &mut Sink::None, entries, &mut part.tot);
+                    part.r.push(value);
+                    part.own.push(own);
+                }
+                (a, part)
+            })
+            .collect();
+        for (a, part) in chunks {
+            r[a..a + part.r.len()].copy_from_slice(&part.r);
+            if let Some(w) = weights.as_deref_mut() {
+                let base = w.cols.len();
+                w.row_ptr.extend(part.row_ptr.iter().map(|p| p + base));
+                w.cols.extend_from_slice(&part.cols);
+                w.values.extend_from_slice(&part.values);
+                w.own[a..a + part.own.len()].copy_from_slice(&part.own);
+            }
+            tot.clamped += part.tot.clamped;
+            tot.clamped_particle = tot.clamped_particle.or(part.tot.clamped_particle);
+            tot.gamma_residual = tot.gamma_residual.max(part.tot.gamma_residual);
+            tot.gamma_force_residual = tot.gamma_force_residual.max(part.tot.gamma_force_residual);
+        }
+    }
+
+    /// The gamma row of candidate `ci`: its residual and the coefficient of its own force
+    /// in the right-hand side; its Jacobian entries go to `sink`, its weights on the other
+    /// contacts' forces to `entries` (if asked), its maxima and clamped angles to `tot`.
+    fn row(
+        &self,
+        ci: usize,
+        sink: &mut Sink<'_>,
+        mut entries: Option<(&mut Vec<u32>, &mut Vec<Real>)>,
+        tot: &mut NonlocalTotals,
+    ) -> (Real, Real) {
+        let (scene, nl, list, geo) = (self.scene, self.nl, self.list, self.geo);
+        let (kappa, sigma, scale, jacobian) = (self.kappa, self.sigma, self.scale, self.jacobian);
+        let c = &list.contacts[ci];
+        let gc = &geo[ci];
+        let row = self.offset + ci;
+        let mut own = 0.0;
+        let mut value = self.gammas[ci];
+        sink.push(row, row, kappa);
+        let mut sides = [None, None];
+        sides[0] = Some(c.i as usize);
+        if let Other::Particle(j) = c.other {
+            sides[1] = Some(j as usize);
+        }
+        if let Some(reach) = &self.reach
+            && gc.p <= 0.0
+            && gc.h_geom + sides.iter().flatten().map(|&p| reach[p]).sum::<Real>() < 0.0
+        {
+            // Open whatever its gamma: the row reads as if the right-hand side were
+            // zero (relaxation sets this gamma to zero, with empty weights).
+            return (kappa * value, own);
+        }
+        for p in sides.into_iter().flatten() {
+            let pp = particle(scene, p);
+            let f = scale / (pp.material.young_modulus * pp.radius);
+            // Direction from p's centre to contact c, and its derivative data.
+            let (e_c, q_c) = direction(list, geo, ci, p);
+            let alpha = gc.a / pp.radius;
+            let s = nl.self_term(&pp, alpha);
+            // d alpha / d h_c
+            let dalpha = gc.da / pp.radius;
+            let mut d_gamma_c = 0.0; // d(bracket)/d gamma_c, also d/dh_geom,c
+            // Self part (self-term form).
+            if sigma == 0.0 {
+                value -= f * gc.p * s.value;
+                own += f * s.value;
+                d_gamma_c += gc.k * s.value + gc.p * s.derivative * dalpha;
+            }
+            if let Some(closed) = &self.closed {
+                for &(k, e_k, p_k) in closed.of(p) {
+                    let k = k as usize;
+                    if k == ci {
+                        continue;
+                    }
+                    let mu = e_c.dot(&e_k);
+                    let (w, clamped) = nl.cross_value(&pp, mu);
+                    if clamped {
+                        tot.clamped += 1;
+                        tot.clamped_particle.get_or_insert(p as u32);
+                    }
+                    let coef = w - sigma * s.value * mu;
+                    value -= f * p_k * coef;
+                    if let Some((cols, values)) = entries.as_mut() {
+                        cols.push(k as u32);
+                        values.push(f * coef);
+                    }
+                }
+                continue;
+            }
+            for side in &self.sides[p] {
+                let k = side.contact;
+                if k == ci {
+                    continue;
+                }
+                let gk = &geo[k];
+                // An open contact adds nothing to the residual; a Jacobian still emits
+                // its (zero) entries, to keep the recorded sequence.
+                if !jacobian && gk.p <= 0.0 {
+                    continue;
+                }
+                let (e_k, q_k) = direction(list, geo, k, p);
+                let mu = e_c.dot(&e_k);
+                let closed = gk.p > 0.0 || gk.k > 0.0;
+                let (w, wd) = if closed {
+                    let w = nl.cross(&pp, mu);
+                    if w.clamped {
+                        tot.clamped += 1;
+                        tot.clamped_particle.get_or_insert(p as u32);
+                    }
+                    (w.value, w.derivative)
+                } else {
+                    (0.0, 0.0)
+                };
+                let coef = w - sigma * s.value * mu;
+                value -= f * gk.p * coef;
+                if let Some((cols, values)) = entries.as_mut() {
+                    cols.push(k as u32);
+                    values.push(f * coef);
+                }
+                if !jacobian {
+                    continue;
+                }
+                // d/d gamma_k and d/dh_geom,k
+                let d_pk = coef * gk.k;
+                sink.push(row, self.offset + k, -kappa * f * d_pk);
+                // d/d mu
+                let d_mu = gk.p * (wd - sigma * s.value);
+                // d/d alpha_c (paper form)
+                d_gamma_c += -sigma * gk.p * mu * s.derivative * dalpha;
+                // Gradients with respect to centres: p, q_c (other body of c), q_k.
+                let mut g_p = Vec3::zeros();
+                let mut g_qc = Vec3::zeros();
+                let mut g_qk = Vec3::zeros();
+                // h_geom,k through P_k.
+                dh_geom(list, geo, k, p, d_pk, &mut g_p, &mut g_qk);
+                // mu through e_c and e_k.
+                de_dot(geo, ci, q_c, &e_k, d_mu, &mut g_p, &mut g_qc);
+                de_dot(geo, k, q_k, &e_c, d_mu, &mut g_p, &mut g_qk);
+                sink.vec_row(row, 3 * p, &(-g_p * (kappa * f)));
+                // Other bodies: walls have no unknowns; emit anyway on p to keep the
+                // sequence fixed (zero values).
+                sink.vec_row(row, 3 * q_c.unwrap_or(p), &(-g_qc * (kappa * f)));
+                sink.vec_row(row, 3 * q_k.unwrap_or(p), &(-g_qk * (kappa * f)));
+            }
+            if !jacobian {
+                continue;
+            }
+            // Everything that depends on h_c: gamma_c and the centres of c.
+            sink.push(row, row, -kappa * f * d_gamma_c);
+            let mut g_i = Vec3::zeros();
+            let mut g_j = Vec3::zeros();
+            dh_geom_first(list, geo, ci, d_gamma_c, &mut g_i, &mut g_j);
+            sink.vec_row(row, 3 * c.i as usize, &(-g_i * (kappa * f)));
+            let j_or_i = match c.other {
+                Other::Particle(j) => j as usize,
+                Other::Wall(_) => c.i as usize,
+            };
+            sink.vec_row(row, 3 * j_or_i, &(-g_j * (kappa * f)));
+        }
+        tot.gamma_residual = tot.gamma_residual.max(value.abs());
+        tot.gamma_force_residual = tot.gamma_force_residual.max(value.abs() * gc.k);
+        (kappa * value, own)
     }
 }
 
@@ -759,6 +903,92 @@ fn de_dot(
         None => {
             // e = -nu(x_p): de/dx_p = -H.
             *g_p -= g.hess * v * d;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use grainpress_core::Material;
+    use grainpress_geom::{NeighbourSearch, Wall};
+    use grainpress_law_nonlocal::Nonlocal;
+
+    use super::*;
+
+    /// A residual's gamma rows taken in parallel chunks give the serial pass's residual,
+    /// weights and totals bit for bit, whatever the chunk size and the number of threads.
+    #[test]
+    fn parallel_residual_rows_match_the_serial_pass() {
+        let (r0, n_side) = (1.0e-4, 5);
+        let mut centers = Vec::new();
+        let mut radii = Vec::new();
+        for i in 0..n_side {
+            for j in 0..n_side {
+                for k in 0..2 {
+                    let jitter = 3e-3 * r0 * ((i * 7 + j * 3 + k * 5) as Real).sin();
+                    let r = r0 * (1.0 + 0.05 * (((i + 2 * j + 3 * k) % 4) as Real));
+                    // A spacing a little below two radii: most neighbours overlap.
+                    let x = 1.97 * r0 * Vec3::new(i as Real, j as Real, k as Real);
+                    centers.push(x + Vec3::new(jitter, -jitter, 0.5 * jitter) + Vec3::z() * r);
+                    radii.push(r);
+                }
+            }
+        }
+        let scene = Scene {
+            materials: vec![
+                Material {
+                    young_modulus: 7e9,
+                    poisson_ratio: 0.35,
+                };
+                centers.len()
+            ],
+            centers,
+            radii,
+            walls: vec![Wall::plane("floor", Vec3::zeros(), Vec3::z())],
+        };
+        let mut law = Nonlocal::new(NonlocalForm::SelfTerm, 1.0);
+        law.prepare(&scene.materials[..1]);
+        let list = ContactList::build(&scene, &mut NeighbourSearch::new(), 0.2 * r0);
+        let mut u: Vec<Real> = scene.centers.iter().flat_map(|x| [x.x, x.y, x.z]).collect();
+        // Gammas of both signs, some large enough to close an open candidate.
+        u.extend((0..list.len()).map(|c| 2e-7 * r0 * ((c % 11) as Real - 3.0)));
+        let residual = |split: RowSplit, threads: usize| {
+            let mut r = vec![0.0; u.len()];
+            let mut w = GammaWeights::default();
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .expect("thread pool");
+            let tot = pool.install(|| {
+                let mut layout = NonlocalLayout::new(scene.len(), &list);
+                layout.split = split;
+                layout.residual(&scene, &law, &law, &list, 1e9, &u, &mut r, Some(&mut w))
+            });
+            (r, w, tot)
+        };
+        let serial = residual(
+            RowSplit {
+                from: usize::MAX,
+                chunk: 1,
+            },
+            1,
+        );
+        assert!(
+            list.len() > 100 && serial.2.closed > 50,
+            "{} {}",
+            list.len(),
+            serial.2.closed
+        );
+        assert!(serial.1.cols.len() > 200 && serial.2.gamma_residual > 0.0);
+        for (chunk, threads) in [
+            (1, 2),
+            (7, 2),
+            (64, 3),
+            (list.len(), 2),
+            (10 * list.len(), 4),
+        ] {
+            let parallel = residual(RowSplit { from: 0, chunk }, threads);
+            assert!(parallel == serial, "chunk {chunk}, {threads} threads");
         }
     }
 }
