@@ -256,7 +256,9 @@ impl System {
         };
         let sorted = by_contact
             .windows(2)
-            .all(|w| key(w[0].0, w[0].1) < key(w[1].0, w[1].1));
+            .all(|w| key(w[0].0, w[0].1) < key(w[1].0, w[1].1))
+            && (self.list.contacts.windows(2))
+                .all(|w| key(w[0].i, w[0].other) < key(w[1].i, w[1].other));
         if !sorted {
             // A state from elsewhere, in another order.
             let map: std::collections::HashMap<(u32, Other), Real> =
