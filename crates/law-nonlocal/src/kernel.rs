@@ -365,7 +365,7 @@ impl CrossKernel {
             remainder,
             fractions,
         };
-        kernel.at_clamp.k = kernel.eval_s(s_min).0;
+        kernel.at_clamp.k = kernel.table.eval(s_min).0;
         kernel
     }
 
@@ -392,7 +392,7 @@ impl CrossKernel {
         }
         let x = if cos_theta < -1.0 { -1.0 } else { cos_theta };
         let s = (0.5 * (1.0 - x)).sqrt();
-        let (k, dk_ds) = self.eval_s(s);
+        let (k, dk_ds) = self.table.eval(s);
         KernelValue {
             k,
             dk_dcos: -0.25 * dk_ds / s,
@@ -410,12 +410,6 @@ impl CrossKernel {
         }
         let x = if cos_theta < -1.0 { -1.0 } else { cos_theta };
         (self.table.value((0.5 * (1.0 - x)).sqrt()), false)
-    }
-
-    /// (k, dk/ds) from the table, s = sin(theta/2) >= s_min.
-    #[inline]
-    fn eval_s(&self, s: Real) -> (Real, Real) {
-        self.table.eval(s)
     }
 
     /// Reference evaluation without the table and without the small-angle clamp: the closed

@@ -413,7 +413,8 @@ impl NonlocalLayout {
             g.da = da;
             g
         };
-        let geo: Vec<Geo> = if list.len() >= self.split.from && rayon::current_num_threads() > 1 {
+        let parallel = list.len() >= self.split.from && rayon::current_num_threads() > 1;
+        let geo: Vec<Geo> = if parallel {
             use rayon::prelude::*;
             list.contacts.par_iter().enumerate().map(geo_of).collect()
         } else {
@@ -496,7 +497,7 @@ impl NonlocalLayout {
             reach,
             closed,
         };
-        if !jacobian && list.len() >= self.split.from && rayon::current_num_threads() > 1 {
+        if parallel && !jacobian {
             let chunk = self.split.chunk;
             rows.residual_rows_in_parallel(chunk, &mut r[off..], weights.as_deref_mut(), &mut tot);
         } else {
@@ -777,13 +778,12 @@ impl NonlocalLayout {
         let mut items = vec![(0, Vec3::zeros(), 0.0); start[n]];
         for (k, (c, g)) in list.contacts.iter().zip(geo).enumerate() {
             if g.p > 0.0 {
-                // As `direction`: from i (or to a wall) the contact is at -n, from j at +n.
                 let i = c.i as usize;
-                items[next[i]] = (k as u32, -g.n, g.p);
+                items[next[i]] = (k as u32, direction(list, geo, k, i).0, g.p);
                 next[i] += 1;
                 if let Other::Particle(j) = c.other {
                     let j = j as usize;
-                    items[next[j]] = (k as u32, g.n, g.p);
+                    items[next[j]] = (k as u32, direction(list, geo, k, j).0, g.p);
                     next[j] += 1;
                 }
             }
