@@ -9,8 +9,12 @@
 //! - `load_step_81`: the whole next load step from the balanced bed, as the protocol takes
 //!   it: predictor, FIRE relaxation, Newton with line search, statistics hook empty.
 //!
-//! `cargo bench --bench die_step` (the bed is made first, about 10 s). The medians are
-//! recorded in docs/benchmarks/README.md.
+//! `cargo bench --bench die_step`. The medians are recorded in docs/benchmarks/README.md.
+//!
+//! The bed is read from `benches/data/die-1000-hertz-step80.json` (a checkpoint of that run,
+//! its history left out; see the README there), not made by the code under test: a change
+//! that moves the run onto another branch of its history leaves the benchmark's input as it
+//! is, so the medians of two versions compare the same work.
 
 // criterion_group! defines an undocumented public function.
 #![allow(missing_docs)]
@@ -22,41 +26,27 @@ use criterion::{Criterion, criterion_group, criterion_main};
 use grainpress_contact::{ContactLaw, ContactPair, Counterpart, Particle};
 use grainpress_core::Material;
 use grainpress_driver::config::{Protocol, RunConfig, parse};
-use grainpress_driver::run::{Checkpoint, RunOptions, run};
+use grainpress_driver::run::Checkpoint;
 use grainpress_law_hertz::Hertz;
 use grainpress_loading::die::{self, Leg};
 use grainpress_model::System;
 use grainpress_solver::Problem;
 
-/// The load step the bed is balanced at, and the one benchmarked after it: step 80 under
-/// `cargo bench`; as the test suite runs each benchmark once to see it works (without
-/// `--bench`), step 10 of the floppy bed, in a second instead of the jammed bed's ten.
-fn balanced() -> usize {
-    if std::env::args().any(|a| a == "--bench") {
-        80
-    } else {
-        10
-    }
-}
+/// The load step the bed is balanced at; the one after it is benchmarked.
+const BALANCED: usize = 80;
 
-/// The config and the checkpoint of its step [`balanced`].
+/// The config and the checkpoint of its step [`BALANCED`].
 fn jammed_bed() -> (RunConfig, Checkpoint) {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/die-1000-hertz.toml");
-    let text = std::fs::read_to_string(&path).expect("configs/die-1000-hertz.toml");
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let text = std::fs::read_to_string(root.join("configs/die-1000-hertz.toml"))
+        .expect("configs/die-1000-hertz.toml");
     let cfg = parse(&text, "die-1000-hertz.toml").expect("valid config");
-    let dir = tempfile::tempdir().expect("temp dir");
-    let options = RunOptions {
-        stop_after: Some(balanced()),
-        ..Default::default()
-    };
-    run(&cfg, "die-1000-hertz.toml", dir.path(), dir.path(), options)
-        .expect("run to the balanced step");
     let ck = Checkpoint::read(
-        &dir.path().join("checkpoint.json"),
+        &root.join("benches/data/die-1000-hertz-step80.json"),
         &cfg,
         "die-1000-hertz.toml",
     )
-    .expect("checkpoint");
+    .expect("the bed's checkpoint");
     (cfg, ck)
 }
 
@@ -85,8 +75,7 @@ fn bench(c: &mut Criterion) {
         })
     });
 
-    // Made on first use: a run of one benchmark alone (as the test suite runs each) skips it
-    // unless that benchmark needs it.
+    // Read on first use: a run of one benchmark alone skips it unless that benchmark needs it.
     let bed = std::cell::OnceCell::new();
     let bed = || bed.get_or_init(jammed_bed);
     let mut group = c.benchmark_group("die_1000_hertz");
@@ -116,13 +105,13 @@ fn bench(c: &mut Criterion) {
             system.restore_state(&ck.state);
             let leg = Leg {
                 resume: Some(ck.resume.clone()),
-                last_step: Some(balanced() + 1),
+                last_step: Some(BALANCED + 1),
             };
             let summary = die::run(protocol, &mut system, &newton, &mut linear, leg, |_, _| {
                 Ok(())
             })
             .expect("step 81");
-            assert_eq!(summary.steps_done, balanced() + 1, "{:?}", summary.stopped);
+            assert_eq!(summary.steps_done, BALANCED + 1, "{:?}", summary.stopped);
             summary.relax_iters_total
         })
     });
