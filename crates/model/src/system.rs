@@ -752,23 +752,30 @@ impl System {
     /// floor). Below the jamming onset the mean contact force is at round-off level and the
     /// floor does: there the imbalance over the mean force may exceed the relative tolerance.
     pub fn relative_tolerance_governs(&self) -> bool {
-        self.balance().relative_tolerance_governs
+        self.residual_here().1
     }
 
     /// [`System::imbalance`] and [`System::relative_tolerance_governs`] from one evaluation
     /// of the residual (a step's statistics ask for both).
     pub fn balance(&self) -> Balance {
-        let u = self.positions(false);
-        let mut r = vec![0.0; u.len()];
-        let mut p = EquilibriumProblem::new(self, false);
-        let (_, force_sum, closed, _) = p.assemble(&u, &mut r, None, self.config.tangent, None);
+        let (r, relative_tolerance_governs) = self.residual_here();
         Balance {
             imbalance: r[..3 * self.scene.len()]
                 .chunks(3)
                 .map(|c| -Vec3::new(c[0], c[1], c[2]))
                 .collect(),
-            relative_tolerance_governs: p.accepted(force_sum, closed).2,
+            relative_tolerance_governs,
         }
+    }
+
+    /// The residual at the current positions, and whether the relative part of the tolerance
+    /// governs there.
+    fn residual_here(&self) -> (Vec<Real>, bool) {
+        let u = self.positions(false);
+        let mut r = vec![0.0; u.len()];
+        let mut p = EquilibriumProblem::new(self, false);
+        let (_, force_sum, closed, _) = p.assemble(&u, &mut r, None, self.config.tangent, None);
+        (r, p.accepted(force_sum, closed).2)
     }
 
     /// Whether a per-particle law's bed carries no load above the force floor at the current
