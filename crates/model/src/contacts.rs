@@ -150,6 +150,21 @@ impl ContactList {
         self.margin
     }
 
+    /// Where a candidate comes in a list's order: particle pairs by (i, j), then walls by
+    /// (i, wall). Every [`ContactList::build`] leaves its candidates in this order.
+    pub fn order_key(i: u32, other: Other) -> (u8, u32, u32) {
+        match other {
+            Other::Particle(j) => (0, i, j),
+            Other::Wall(w) => (1, i, w),
+        }
+    }
+
+    /// True when the candidates are in the order of [`ContactList::order_key`], each once.
+    pub fn is_in_order(&self) -> bool {
+        (self.contacts.windows(2))
+            .all(|w| Self::order_key(w[0].i, w[0].other) < Self::order_key(w[1].i, w[1].other))
+    }
+
     /// Number of candidates.
     pub fn len(&self) -> usize {
         self.contacts.len()
@@ -158,5 +173,59 @@ impl ContactList {
     /// True when there is no candidate.
     pub fn is_empty(&self) -> bool {
         self.contacts.is_empty()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use grainpress_core::Material;
+
+    use super::*;
+
+    #[test]
+    fn a_built_list_is_in_its_order_and_a_reordered_one_is_not() {
+        let mat = Material {
+            young_modulus: 7e9,
+            poisson_ratio: 0.35,
+        };
+        // A loose lattice of spheres of two sizes in a cylinder on a floor, the neighbour
+        // search's order scrambled by the positions' jitter.
+        let (r, mut centers, mut radii) = (1e-4, Vec::new(), Vec::new());
+        for k in 0..60u32 {
+            let (a, b, c) = (k % 4, (k / 4) % 4, k / 16);
+            let jitter = 1e-6 * ((k * 7919) % 13) as Real;
+            centers.push(Vec3::new(
+                (a as Real - 1.5) * 2.05 * r + jitter,
+                (b as Real - 1.5) * 2.05 * r - jitter,
+                r + c as Real * 2.05 * r,
+            ));
+            radii.push(if k % 3 == 0 { 0.9 * r } else { r });
+        }
+        let scene = Scene {
+            materials: vec![mat; radii.len()],
+            centers,
+            radii,
+            walls: vec![
+                Wall::plane("floor", Vec3::zeros(), Vec3::z()),
+                Wall::cylinder_inside("die", 4.2 * r),
+            ],
+        };
+        let list = ContactList::build(&scene, &mut NeighbourSearch::new(), 0.2 * r);
+        assert!(
+            list.n_pairs > 60 && list.len() > list.n_pairs,
+            "{}",
+            list.len()
+        );
+        assert!(list.is_in_order());
+        let mut swapped = list.clone();
+        swapped.contacts.swap(3, 4);
+        assert!(!swapped.is_in_order());
+        let mut twice = list.clone();
+        twice.contacts[4] = twice.contacts[3];
+        assert!(!twice.is_in_order());
+        let mut wall_first = list;
+        let last = wall_first.len() - 1;
+        wall_first.contacts.swap(0, last);
+        assert!(!wall_first.is_in_order());
     }
 }

@@ -249,16 +249,11 @@ impl System {
         if self.nonlocal.is_none() {
             return;
         }
-        // The candidates' order: particle pairs by (i, j), then walls by (i, wall).
-        let key = |i: u32, o: Other| match o {
-            Other::Particle(j) => (0, i, j),
-            Other::Wall(w) => (1, i, w),
-        };
+        let key = ContactList::order_key;
         let sorted = by_contact
             .windows(2)
             .all(|w| key(w[0].0, w[0].1) < key(w[1].0, w[1].1))
-            && (self.list.contacts.windows(2))
-                .all(|w| key(w[0].i, w[0].other) < key(w[1].i, w[1].other));
+            && self.list.is_in_order();
         if !sorted {
             // A state from elsewhere, in another order.
             let map: std::collections::HashMap<(u32, Other), Real> =
