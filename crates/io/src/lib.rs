@@ -46,7 +46,9 @@ impl IoError {
 }
 
 /// Writes `path` atomically: `fill` writes into a buffered temporary file in the same folder,
-/// which is flushed, synced and renamed over `path` only if `fill` succeeds.
+/// which is flushed, synced and renamed over `path` only if `fill` succeeds. The file gets the
+/// permissions of any file the process creates (0o666 less the umask), not the owner-only mode
+/// of a temporary file.
 pub fn write_atomic<F>(path: &Path, fill: F) -> Result<(), IoError>
 where
     F: FnOnce(&mut dyn Write) -> std::io::Result<()>,
@@ -56,7 +58,15 @@ where
         _ => PathBuf::from("."),
     };
     std::fs::create_dir_all(&dir).map_err(|e| IoError::os(&dir, e))?;
-    let tmp = tempfile::NamedTempFile::new_in(&dir).map_err(|e| IoError::os(&dir, e))?;
+    let mut builder = tempfile::Builder::new();
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        builder.permissions(std::fs::Permissions::from_mode(0o666));
+    }
+    let tmp = builder
+        .tempfile_in(&dir)
+        .map_err(|e| IoError::os(&dir, e))?;
     let mut w = BufWriter::new(tmp);
     fill(&mut w).map_err(|e| IoError::os(path, e))?;
     let tmp = w
@@ -96,5 +106,18 @@ mod tests {
         );
         write_atomic(&path, |w| writeln!(w, "a,b")).unwrap();
         assert_eq!(std::fs::read_to_string(&path).unwrap(), "a,b\n");
+    }
+
+    #[cfg(unix)]
+    #[test]
+    fn an_output_has_the_mode_of_any_new_file() {
+        use std::os::unix::fs::PermissionsExt;
+        let dir = tempfile::tempdir().unwrap();
+        let plain = dir.path().join("plain.csv");
+        std::fs::write(&plain, "a\n").unwrap();
+        let out = dir.path().join("out.csv");
+        write_atomic(&out, |w| writeln!(w, "a")).unwrap();
+        let mode = |p: &Path| std::fs::metadata(p).unwrap().permissions().mode() & 0o777;
+        assert_eq!(format!("{:o}", mode(&out)), format!("{:o}", mode(&plain)));
     }
 }
