@@ -204,6 +204,17 @@ pub trait ContactLaw: Send + Sync + Debug {
     /// Normal force and stiffness at overlap `h` (metres; `h <= 0` is an open contact).
     fn normal_force(&self, pair: &ContactPair, h: Real) -> NormalForce;
 
+    /// The pair's Hertz coefficient `c`, if this law's normal force is Hertz's form
+    /// P = c h^(3/2) with `c` a constant of the pair: then `normal_force(pair, h)` must equal
+    /// [`hertz_form_force`]`(c, h)` bit for bit (the registry's audit checks it on sample
+    /// pairs). The loops that evaluate every contact many times over (the relaxation) keep one
+    /// number per candidate and evaluate that form inline, instead of calling the law through
+    /// its trait object and reading the whole pair. A law of any other form keeps `None`.
+    fn hertz_form(&self, pair: &ContactPair) -> Option<Real> {
+        let _ = pair;
+        None
+    }
+
     /// Stored energy at overlap `h`, if the law derives from one (then `normal_force` is its
     /// derivative and the solver can minimise energy). For a per-particle law, the energy of
     /// its pairwise part at the overlap given (raised by the nonlocal terms), if that part
@@ -275,14 +286,21 @@ pub fn registered_laws() -> Vec<&'static LawEntry> {
 /// Hertz's force law P = nH h^(3/2), nH = (4/3) E* sqrt(R*), shared by every law that builds
 /// on Hertz. Returns force and dP/dh; zero for h <= 0.
 pub fn hertz_force(pair: &ContactPair, h: Real) -> NormalForce {
+    hertz_form_force(hertz_coefficient(pair), h)
+}
+
+/// The force P = c h^(3/2) and its derivative 1.5 c h^(1/2) at overlap `h`, zero for
+/// h <= 0: [`hertz_force`] with the pair's coefficient `c` given (see
+/// [`ContactLaw::hertz_form`]).
+#[inline]
+pub fn hertz_form_force(c: Real, h: Real) -> NormalForce {
     if h <= 0.0 {
         return NormalForce::default();
     }
-    let nh = hertz_coefficient(pair);
     let sh = h.sqrt();
     NormalForce {
-        force: nh * h * sh,
-        stiffness: 1.5 * nh * sh,
+        force: c * h * sh,
+        stiffness: 1.5 * c * sh,
     }
 }
 

@@ -10,8 +10,8 @@
 #![warn(missing_docs)]
 
 use grainpress_contact::{
-    ContactLaw, ContactPair, LawEntry, LawError, LawSpec, NormalForce, hertz_contact_radius,
-    hertz_energy, hertz_force,
+    ContactLaw, ContactPair, LawEntry, LawError, LawSpec, NormalForce, hertz_coefficient,
+    hertz_contact_radius, hertz_energy, hertz_force,
 };
 use grainpress_core::Real;
 use serde::{Deserialize, Serialize};
@@ -52,6 +52,10 @@ impl ContactLaw for Hertz {
 
     fn normal_force(&self, pair: &ContactPair, h: Real) -> NormalForce {
         hertz_force(pair, h)
+    }
+
+    fn hertz_form(&self, pair: &ContactPair) -> Option<Real> {
+        Some(hertz_coefficient(pair))
     }
 
     fn energy(&self, pair: &ContactPair, h: Real) -> Option<Real> {

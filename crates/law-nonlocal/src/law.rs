@@ -16,7 +16,8 @@ use std::sync::{Arc, RwLock};
 
 use grainpress_contact::{
     ContactLaw, ContactPair, Coupling, Influence, LawEntry, LawError, LawSpec, NonlocalCoupling,
-    NonlocalForm, NormalForce, Particle, hertz_contact_radius, hertz_energy, hertz_force,
+    NonlocalForm, NormalForce, Particle, hertz_coefficient, hertz_contact_radius, hertz_energy,
+    hertz_force,
 };
 use grainpress_core::{InvalidParameter, Material, Real};
 use serde::{Deserialize, Serialize};
@@ -184,6 +185,12 @@ impl ContactLaw for Nonlocal {
 
     fn normal_force(&self, pair: &ContactPair, h: Real) -> NormalForce {
         hertz_force(pair, h)
+    }
+
+    /// Hertz's, as `normal_force`: the overlap the solver hands it is already raised by the
+    /// gammas.
+    fn hertz_form(&self, pair: &ContactPair) -> Option<Real> {
+        Some(hertz_coefficient(pair))
     }
 
     /// The coupled law has no energy (the gammas follow the forces), but its pairwise part is

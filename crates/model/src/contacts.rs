@@ -1,7 +1,7 @@
 //! Candidate contacts: pairs of bodies closer than a margin, kept until bodies have moved
 //! by half the margin (a Verlet list), so the Jacobian pattern stays fixed in between.
 
-use grainpress_contact::{ContactPair, Counterpart, Particle};
+use grainpress_contact::{ContactLaw, ContactPair, Counterpart, Particle};
 use grainpress_core::{Real, Vec3};
 use grainpress_geom::{NeighbourSearch, Wall, WallShape};
 
@@ -38,6 +38,11 @@ pub struct ContactList {
     /// visit every candidate to find the few closed ones (relaxation's force evaluation)
     /// read these 16 bytes per candidate, not the whole [`Contact`].
     pub reach: Vec<(u32, u32, Real)>,
+    /// The Hertz coefficient of each particle-particle candidate, in the order of `reach`,
+    /// when the law declares Hertz's form for all of them ([`ContactLaw::hertz_form`],
+    /// [`ContactList::take_hertz_form`]); empty otherwise. The relaxation then evaluates the
+    /// force from these 8 bytes per candidate.
+    pub hertz_form: Vec<Real>,
     margin: Real,
     ref_centers: Vec<Vec3>,
     ref_walls: Vec<Wall>,
@@ -85,10 +90,22 @@ impl ContactList {
             contacts,
             n_pairs,
             reach,
+            hertz_form: Vec::new(),
             margin,
             ref_centers: scene.centers.clone(),
             ref_walls: scene.walls.clone(),
         }
+    }
+
+    /// Records the Hertz coefficients of the particle-particle candidates under `law`
+    /// ([`ContactList::hertz_form`]): all of them if the law declares the form for every
+    /// pair, none otherwise.
+    pub fn take_hertz_form(&mut self, law: &dyn ContactLaw) {
+        self.hertz_form = self.contacts[..self.n_pairs]
+            .iter()
+            .map(|c| law.hertz_form(&c.pair))
+            .collect::<Option<Vec<_>>>()
+            .unwrap_or_default();
     }
 
     /// True when some body may have moved far enough for a contact to be missing: two

@@ -15,7 +15,7 @@
 //! iteration through the weights of (2b) ([`crate::nonlocal::GammaWeights`]), retaken with
 //! an exact update at every convergence check.
 
-use grainpress_contact::ContactLaw;
+use grainpress_contact::{ContactLaw, hertz_form_force};
 use grainpress_core::{Real, Vec3};
 use serde::{Deserialize, Serialize};
 
@@ -400,6 +400,7 @@ fn forces(
     }
     // Particle pairs, from the compact list: most candidates are open, and are rejected on
     // the squared distance without a square root or a look at the contact record.
+    let form = (!list.hertz_form.is_empty()).then_some(&list.hertz_form[..]);
     for (ci, &(i, j, reach)) in list.reach.iter().enumerate() {
         let (i, j) = (i as usize, j as usize);
         let d = centers[i] - centers[j];
@@ -416,7 +417,12 @@ fn forces(
         if h <= 0.0 || dist == 0.0 {
             continue;
         }
-        let nf = law.normal_force(&list.contacts[ci].pair, h);
+        // A law of Hertz's form from the list's coefficients, without a call through the
+        // trait object or a read of the contact record; any other through the record.
+        let nf = match form {
+            Some(form) => hertz_form_force(form[ci], h),
+            None => law.normal_force(&list.contacts[ci].pair, h),
+        };
         if let Some(p) = contact_force.as_deref_mut() {
             p[ci] = nf.force;
         }
@@ -491,7 +497,8 @@ mod tests {
     }
 
     #[test]
-    fn the_compact_force_loop_matches_the_contact_records_touching_pairs_included() {
+    fn the_compact_force_loop_matches_the_contact_records_touching_pairs_included_with_or_without_the_hertz_form()
+     {
         let mat = Material {
             young_modulus: 7e9,
             poisson_ratio: 0.35,
@@ -525,13 +532,21 @@ mod tests {
             assert_eq!((Other::Particle(j), i), (c.other, c.i));
             assert_eq!(r, scene.radii[i as usize] + scene.radii[j as usize]);
         }
+        // The same list with the law's Hertz coefficients: the loop then takes the force
+        // from them, and must give the same bits again.
+        let mut formed = list.clone();
+        formed.take_hertz_form(&Hertz);
+        assert_eq!(formed.hertz_form.len(), list.n_pairs);
         let n = scene.len();
-        for shift in [
-            vec![],
-            vec![1e-7; list.len()],
-            vec![4e-6; list.len()],
-            vec![-4e-6; list.len()],
-        ] {
+        for (list, shift) in [&list, &formed].into_iter().flat_map(|list| {
+            [
+                vec![],
+                vec![1e-7; list.len()],
+                vec![4e-6; list.len()],
+                vec![-4e-6; list.len()],
+            ]
+            .map(|shift| (list, shift))
+        }) {
             let (mut f, mut k) = (vec![Vec3::zeros(); n], vec![0.0; n]);
             let mut per_contact = vec![0.0; list.len()];
             let c = Some(&mut per_contact[..]);

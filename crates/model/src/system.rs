@@ -300,6 +300,7 @@ impl System {
         let old = self.save_gammas();
         let margin = self.config.neighbour_margin * self.scene.mean_radius();
         self.list = ContactList::build(&self.scene, &mut self.search, margin);
+        self.list.take_hertz_form(&*self.law);
         match (self.law.coupling(), self.law.nonlocal()) {
             (Coupling::PerParticle, Some(_)) => {
                 self.layout = std::cell::OnceCell::new();
