@@ -369,8 +369,11 @@ impl Fire {
             }
             *v += f * (dt / k.max(kmin));
             let mut dx = *v * dt;
-            let len = dx.norm();
-            if len > trust {
+            // The square root only for a move to cut (most are not): it is what the loop
+            // would otherwise wait on.
+            let len2 = dx.norm_squared();
+            if len2 > trust * trust {
+                let len = len2.sqrt();
                 dx *= trust / len;
                 *v *= trust / len;
             }
