@@ -556,14 +556,14 @@ mod tests {
             let (force_sum, closed) = forces(
                 &scene,
                 &Hertz,
-                &list,
+                list,
                 &shift,
                 &scene.centers,
                 &mut f,
                 &mut k,
                 c,
             );
-            let want = forces_from_records(&scene, &list, &shift);
+            let want = forces_from_records(&scene, list, &shift);
             assert_eq!(f, want, "shift {:?}", shift.first());
             // The totals a check takes its tolerance from: every closed contact, walls too.
             let loaded: Vec<Real> = per_contact.iter().copied().filter(|p| *p > 0.0).collect();
