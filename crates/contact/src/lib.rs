@@ -206,10 +206,11 @@ pub trait ContactLaw: Send + Sync + Debug {
 
     /// The pair's Hertz coefficient `c`, if this law's normal force is Hertz's form
     /// P = c h^(3/2) with `c` a constant of the pair: then `normal_force(pair, h)` must equal
-    /// [`hertz_form_force`]`(c, h)` bit for bit (the registry's audit checks it on sample
-    /// pairs). The loops that evaluate every contact many times over (the relaxation) keep one
-    /// number per candidate and evaluate that form inline, instead of calling the law through
-    /// its trait object and reading the whole pair. A law of any other form keeps `None`.
+    /// [`hertz_form_force`]`(c, h)` bit for bit (the driver's test checks every registered
+    /// law on sample pairs). The loops that evaluate every contact many times over (the
+    /// relaxation) keep one number per candidate and evaluate that form inline, instead of
+    /// calling the law through its trait object and reading the whole pair. A law of any
+    /// other form keeps `None`.
     fn hertz_form(&self, pair: &ContactPair) -> Option<Real> {
         let _ = pair;
         None

@@ -500,8 +500,7 @@ mod tests {
     }
 
     #[test]
-    fn the_compact_force_loop_matches_the_contact_records_touching_pairs_included_with_or_without_the_hertz_form()
-     {
+    fn the_force_loop_matches_the_contact_records_with_and_without_the_hertz_form() {
         let mat = Material {
             young_modulus: 7e9,
             poisson_ratio: 0.35,
