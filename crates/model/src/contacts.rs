@@ -43,9 +43,51 @@ pub struct ContactList {
     /// [`ContactList::take_hertz_form`]); empty otherwise. The relaxation then evaluates the
     /// force from these 8 bytes per candidate.
     pub hertz_form: Vec<Real>,
+    /// Where the particle-particle candidates split into two halves that the relaxation
+    /// takes on two threads, for a list of at least [`Halves::FROM`] of them; `None` below.
+    /// The split depends on the list alone, never on the number of threads, so a run gives
+    /// the same bits on one thread as on two.
+    pub halves: Option<Halves>,
     margin: Real,
     ref_centers: Vec<Vec3>,
     ref_walls: Vec<Wall>,
+}
+
+/// Two halves of the particle-particle candidates (sorted by (i, j), i < j): the first
+/// `at` candidates, whose first particle is below `particle`, and the rest, whose
+/// particles are all at or above it. The second half touches only particles from
+/// `particle` on; the first one touches those below it and, as second particle, those from
+/// `particle` up to `spill_end` (exclusive), whose sums the two halves then add.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Halves {
+    /// The first candidate of the second half.
+    pub at: usize,
+    /// The first particle of the second half.
+    pub particle: usize,
+    /// One past the largest second particle of the first half.
+    pub spill_end: usize,
+}
+
+impl Halves {
+    /// Candidates from which a list is split: 20,000 (about 4,000 spheres), above which a
+    /// force evaluation outweighs the hand-off to a second thread many times over.
+    pub const FROM: usize = 20_000;
+
+    /// The halves of `reach`, split at the first particle boundary from its middle on.
+    fn of(reach: &[(u32, u32, Real)]) -> Option<Self> {
+        if reach.len() < Self::FROM {
+            return None;
+        }
+        let first = reach[reach.len() / 2].0;
+        let at = reach.partition_point(|c| c.0 <= first);
+        let (&(particle, ..), head) = (reach.get(at)?, &reach[..at]);
+        let spill_end = head.iter().map(|c| c.1 as usize + 1).max()?;
+        Some(Self {
+            at,
+            particle: particle as usize,
+            spill_end: spill_end.max(particle as usize),
+        })
+    }
 }
 
 fn particle(scene: &Scene, i: usize) -> Particle {
@@ -89,6 +131,7 @@ impl ContactList {
         Self {
             contacts,
             n_pairs,
+            halves: Halves::of(&reach),
             reach,
             hertz_form: Vec::new(),
             margin,
@@ -198,6 +241,28 @@ mod tests {
     use grainpress_core::Material;
 
     use super::*;
+
+    #[test]
+    fn halves_split_at_a_particle_and_know_where_the_first_reaches_into_the_second() {
+        // Five candidates per particle, reaching up to 13 particles on.
+        let reach = |len: usize| -> Vec<(u32, u32, Real)> {
+            (0..len as u32)
+                .map(|k| (k / 5, k / 5 + 1 + (k % 5) * 3, 2e-4))
+                .collect()
+        };
+        assert_eq!(Halves::of(&reach(Halves::FROM - 1)), None);
+        for len in [Halves::FROM, Halves::FROM + 3, 3 * Halves::FROM] {
+            let reach = reach(len);
+            let h = Halves::of(&reach).expect("long enough");
+            let (head, tail) = reach.split_at(h.at);
+            assert!(h.at > len / 2 && h.at <= len / 2 + 5, "{h:?}");
+            assert!(head.iter().all(|c| (c.0 as usize) < h.particle));
+            assert!(tail.iter().all(|c| (c.0 as usize) >= h.particle));
+            assert_eq!(tail[0].0 as usize, h.particle);
+            let last = head.iter().map(|c| c.1 as usize).max().unwrap();
+            assert_eq!(h.spill_end, last + 1);
+        }
+    }
 
     #[test]
     fn a_built_list_is_in_its_order_and_a_reordered_one_is_not() {

@@ -15,11 +15,11 @@
 //! iteration through the weights of (2b) ([`crate::nonlocal::GammaWeights`]), retaken with
 //! an exact update at every convergence check.
 
-use grainpress_contact::{ContactLaw, hertz_form_force};
+use grainpress_contact::{ContactLaw, NormalForce, hertz_form_force};
 use grainpress_core::{Real, Vec3};
 use serde::{Deserialize, Serialize};
 
-use crate::contacts::{ContactList, Other};
+use crate::contacts::{ContactList, Halves, Other};
 use crate::nonlocal::GammaWeights;
 use crate::pairwise::shift_of;
 use crate::scene::Scene;
@@ -324,60 +324,88 @@ impl Fire {
         }
         self.iterations += 1;
         // The largest stiffness, the power and both norms in one pass over the particles
-        // (each sum in particle order, as separate passes would take it).
-        let (mut kmax, mut power, mut vv, mut ff) = (0.0, 0.0, 0.0, 0.0);
-        for ((f, v), &k) in self.force.iter().zip(&self.velocity).zip(&self.stiffness) {
-            kmax = Real::max(kmax, k);
-            power += f.dot(v);
-            vv += v.norm_squared();
-            ff += f.norm_squared();
-        }
+        // (each sum in particle order, as separate passes would take it); for a list in
+        // halves, over the halves' particles at the same time, then added.
+        let n = centers.len();
+        let split = list.halves.map(|h| h.particle);
+        let (force, stiffness) = (&self.force, &self.stiffness);
+        let velocity = &self.velocity;
+        let totals = |r: std::ops::Range<usize>| {
+            let (mut kmax, mut power, mut vv, mut ff) = (0.0, 0.0, 0.0, 0.0);
+            let particles = force[r.clone()].iter().zip(&velocity[r.clone()]);
+            for ((f, v), &k) in particles.zip(&stiffness[r]) {
+                kmax = Real::max(kmax, k);
+                power += f.dot(v);
+                vv += v.norm_squared();
+                ff += f.norm_squared();
+            }
+            (kmax, power, vv, ff)
+        };
+        let (kmax, power, vv, ff) = match split {
+            None => totals(0..n),
+            Some(p) => {
+                let (a, b) = both(|| totals(0..p), || totals(p..n));
+                (Real::max(a.0, b.0), a.1 + b.1, a.2 + b.2, a.3 + b.3)
+            }
+        };
         if kmax == 0.0 {
             return;
         }
         // Particles without closed contacts feel no force; their mass only needs to be
         // positive.
         let kmin = 1e-6 * kmax;
-        if power > 0.0 {
+        // The velocity mixed towards the force (kept and force factors), or stopped.
+        let mixing = if power > 0.0 {
             let mix = self.alpha * vv.sqrt() / ff.sqrt().max(Real::MIN_POSITIVE);
-            for (v, f) in self.velocity.iter_mut().zip(&self.force) {
-                *v = *v * (1.0 - self.alpha) + f * mix;
-            }
+            let keep = 1.0 - self.alpha;
             self.positive += 1;
             if self.positive > N_MIN {
                 self.dt = (self.dt * F_INC).min(DT_MAX);
                 self.alpha *= F_ALPHA;
             }
+            Some((keep, mix))
         } else {
             self.uphill += 1;
-            self.velocity.iter_mut().for_each(|v| *v = Vec3::zeros());
             self.dt *= F_DEC;
             self.alpha = ALPHA_START;
             self.positive = 0;
-        }
+            None
+        };
         let dt = self.dt;
-        for ((x, v), (f, k)) in centers
-            .iter_mut()
-            .zip(self.velocity.iter_mut())
-            .zip(self.force.iter().zip(&self.stiffness))
-        {
-            if *k == 0.0 {
-                // No closed contact: no force, and no coasting either (a rattler flying
-                // round its cage only makes the neighbour list go stale).
-                *v = Vec3::zeros();
-                continue;
+        // The mixing and the semi-implicit Euler step in one pass.
+        let update = |x: &mut [Vec3], v: &mut [Vec3], f: &[Vec3], k: &[Real]| {
+            for ((x, v), (f, k)) in x.iter_mut().zip(v).zip(f.iter().zip(k)) {
+                *v = match mixing {
+                    Some((keep, mix)) => *v * keep + f * mix,
+                    None => Vec3::zeros(),
+                };
+                if *k == 0.0 {
+                    // No closed contact: no force, and no coasting either (a rattler flying
+                    // round its cage only makes the neighbour list go stale).
+                    *v = Vec3::zeros();
+                    continue;
+                }
+                *v += f * (dt / k.max(kmin));
+                let mut dx = *v * dt;
+                // The square root only for a move to cut (most are not): it is what the
+                // loop would otherwise wait on.
+                let len2 = dx.norm_squared();
+                if len2 > trust * trust {
+                    let len = len2.sqrt();
+                    dx *= trust / len;
+                    *v *= trust / len;
+                }
+                *x += dx;
             }
-            *v += f * (dt / k.max(kmin));
-            let mut dx = *v * dt;
-            // The square root only for a move to cut (most are not): it is what the loop
-            // would otherwise wait on.
-            let len2 = dx.norm_squared();
-            if len2 > trust * trust {
-                let len = len2.sqrt();
-                dx *= trust / len;
-                *v *= trust / len;
+        };
+        let (v, f, k) = (&mut self.velocity, &self.force, &self.stiffness);
+        match split {
+            None => update(centers, v, f, k),
+            Some(p) => {
+                let ((x0, x1), (v0, v1)) = (centers.split_at_mut(p), v.split_at_mut(p));
+                let ((f0, f1), (k0, k1)) = (f.split_at(p), k.split_at(p));
+                both(|| update(x0, v0, f0, k0), || update(x1, v1, f1, k1));
             }
-            *x += dx;
         }
     }
 }
@@ -395,48 +423,22 @@ fn forces(
     stiffness: &mut [Real],
     mut contact_force: Option<&mut [Real]>,
 ) -> (Real, usize) {
-    let (mut force_sum, mut closed) = (0.0, 0);
     force.iter_mut().for_each(|f| *f = Vec3::zeros());
     stiffness.iter_mut().for_each(|k| *k = 0.0);
     if let Some(p) = contact_force.as_deref_mut() {
         p.iter_mut().for_each(|p| *p = 0.0);
     }
-    // Particle pairs, from the compact list: most candidates are open, and are rejected on
-    // the squared distance without a square root or a look at the contact record.
-    let form = (!list.hertz_form.is_empty()).then_some(&list.hertz_form[..]);
-    for (ci, &(i, j, reach)) in list.reach.iter().enumerate() {
-        let (i, j) = (i as usize, j as usize);
-        let d = centers[i] - centers[j];
-        let dist2 = d.norm_squared();
-        let s = shift_of(shift, ci);
-        // A bound a little above the closing distance, so that the exact test below, the
-        // same arithmetic as the contact record's, decides every contact it lets through.
-        let bound = (reach + s).max(0.0) * (1.0 + 1e-12);
-        if dist2 > bound * bound {
-            continue;
-        }
-        let dist = dist2.sqrt();
-        let h = reach - dist + s;
-        if h <= 0.0 || dist == 0.0 {
-            continue;
-        }
-        // A law of Hertz's form from the list's coefficients, without a call through the
-        // trait object or a read of the contact record; any other through the record.
-        let nf = match form {
-            Some(form) => hertz_form_force(form[ci], h),
-            None => law.normal_force(&list.contacts[ci].pair, h),
-        };
-        if let Some(p) = contact_force.as_deref_mut() {
-            p[ci] = nf.force;
-        }
-        force_sum += nf.force;
-        closed += 1;
-        let f = d * (nf.force / dist);
-        force[i] += f;
-        force[j] -= f;
-        stiffness[i] += nf.stiffness;
-        stiffness[j] += nf.stiffness;
-    }
+    // Particle pairs, from the compact list; a long list in two halves on two threads.
+    let pairs = Pairs {
+        law,
+        list,
+        shift,
+        centers,
+    };
+    let (mut force_sum, mut closed) = match list.halves {
+        None => pairs.sum(force, stiffness, contact_force.as_deref_mut()),
+        Some(halves) => pairs.sum_in_halves(halves, force, stiffness, contact_force.as_deref_mut()),
+    };
     for (ci, c) in list.contacts.iter().enumerate().skip(list.n_pairs) {
         let i = c.i as usize;
         let xi = centers[i];
@@ -458,6 +460,206 @@ fn forces(
         stiffness[i] += nf.stiffness;
     }
     (force_sum, closed)
+}
+
+/// What the particle-pair candidates' forces are taken from.
+struct Pairs<'a> {
+    law: &'a dyn ContactLaw,
+    list: &'a ContactList,
+    shift: &'a [Real],
+    centers: &'a [Vec3],
+}
+
+/// Where a range of candidates sums its forces: on particle `p` below `split` into
+/// `force[p - base]` and `stiffness[p - base]`, from `split` on into the spill arrays at
+/// `p - split`; the normal force of candidate `c` (if asked) into `contact_force[c - first]`,
+/// `first` the range's first candidate.
+struct Sums<'a> {
+    base: usize,
+    split: usize,
+    force: &'a mut [Vec3],
+    stiffness: &'a mut [Real],
+    spill_force: &'a mut [Vec3],
+    spill_stiffness: &'a mut [Real],
+    contact_force: Option<&'a mut [Real]>,
+}
+
+impl Pairs<'_> {
+    /// [`Pairs::sum`] of all particle-pair candidates, the two `halves` at the same time,
+    /// each into its own particles; the first half's sums on the second half's particles
+    /// (`spill`) are added after the second half's own.
+    fn sum_in_halves(
+        &self,
+        halves: Halves,
+        force: &mut [Vec3],
+        stiffness: &mut [Real],
+        contact_force: Option<&mut [Real]>,
+    ) -> (Real, usize) {
+        let (n, at, p) = (force.len(), halves.at, halves.particle);
+        let (force_lo, force_hi) = force.split_at_mut(p);
+        let (stiffness_lo, stiffness_hi) = stiffness.split_at_mut(p);
+        let (contact_lo, contact_hi) = match contact_force {
+            Some(c) => {
+                let (lo, hi) = c.split_at_mut(at);
+                (Some(lo), Some(hi))
+            }
+            None => (None, None),
+        };
+        let spill = halves.spill_end - p;
+        let (mut spill_force, mut spill_stiffness) = (vec![Vec3::zeros(); spill], vec![0.0; spill]);
+        let first = Sums {
+            base: 0,
+            split: p,
+            force: force_lo,
+            stiffness: stiffness_lo,
+            spill_force: &mut spill_force,
+            spill_stiffness: &mut spill_stiffness,
+            contact_force: contact_lo,
+        };
+        let second = Sums {
+            base: p,
+            split: n,
+            force: force_hi,
+            stiffness: stiffness_hi,
+            spill_force: &mut [],
+            spill_stiffness: &mut [],
+            contact_force: contact_hi,
+        };
+        let n_pairs = self.list.n_pairs;
+        let (lo, hi) = both(
+            || self.sum_half(0..at, first),
+            || self.sum_half(at..n_pairs, second),
+        );
+        for (q, (f, k)) in spill_force.iter().zip(&spill_stiffness).enumerate() {
+            force[p + q] += f;
+            stiffness[p + q] += k;
+        }
+        (lo.0 + hi.0, lo.1 + hi.1)
+    }
+
+    /// The candidate `ci` if it is closed: its particles, the force on the first and the
+    /// normal force. Most candidates are open, and are rejected on the squared distance
+    /// without a square root or a look at the contact record. `form` is the list's Hertz
+    /// coefficients, if any.
+    #[inline(always)]
+    fn closed(
+        &self,
+        ci: usize,
+        form: Option<&[Real]>,
+    ) -> Option<(usize, usize, Vec3, NormalForce)> {
+        let (i, j, reach) = self.list.reach[ci];
+        let (i, j) = (i as usize, j as usize);
+        let d = self.centers[i] - self.centers[j];
+        let dist2 = d.norm_squared();
+        let s = shift_of(self.shift, ci);
+        // A bound a little above the closing distance, so that the exact test below, the
+        // same arithmetic as the contact record's, decides every contact it lets through.
+        let bound = (reach + s).max(0.0) * (1.0 + 1e-12);
+        if dist2 > bound * bound {
+            return None;
+        }
+        let dist = dist2.sqrt();
+        let h = reach - dist + s;
+        if h <= 0.0 || dist == 0.0 {
+            return None;
+        }
+        // A law of Hertz's form from the list's coefficients, without a call through the
+        // trait object or a read of the contact record; any other through the record.
+        let nf = match form {
+            Some(form) => hertz_form_force(form[ci], h),
+            None => self.law.normal_force(&self.list.contacts[ci].pair, h),
+        };
+        Some((i, j, d * (nf.force / dist), nf))
+    }
+
+    /// The hertz coefficients of the list, if it has them.
+    fn form(&self) -> Option<&[Real]> {
+        (!self.list.hertz_form.is_empty()).then_some(&self.list.hertz_form[..])
+    }
+
+    /// Adds the forces of all particle-pair candidates in one pass; returns the summed
+    /// normal force of the closed ones and their count.
+    fn sum(
+        &self,
+        force: &mut [Vec3],
+        stiffness: &mut [Real],
+        mut contact_force: Option<&mut [Real]>,
+    ) -> (Real, usize) {
+        let (mut force_sum, mut closed) = (0.0, 0);
+        let form = self.form();
+        for ci in 0..self.list.n_pairs {
+            let Some((i, j, f, nf)) = self.closed(ci, form) else {
+                continue;
+            };
+            if let Some(p) = contact_force.as_deref_mut() {
+                p[ci] = nf.force;
+            }
+            force_sum += nf.force;
+            closed += 1;
+            force[i] += f;
+            force[j] -= f;
+            stiffness[i] += nf.stiffness;
+            stiffness[j] += nf.stiffness;
+        }
+        (force_sum, closed)
+    }
+
+    /// [`Pairs::sum`] of the candidates `range` (one half) into `out`.
+    fn sum_half(&self, range: std::ops::Range<usize>, mut out: Sums<'_>) -> (Real, usize) {
+        let (mut force_sum, mut closed) = (0.0, 0);
+        let (form, first) = (self.form(), range.start);
+        for ci in range {
+            let Some((i, j, f, nf)) = self.closed(ci, form) else {
+                continue;
+            };
+            if let Some(p) = out.contact_force.as_deref_mut() {
+                p[ci - first] = nf.force;
+            }
+            force_sum += nf.force;
+            closed += 1;
+            out.force[i - out.base] += f;
+            out.stiffness[i - out.base] += nf.stiffness;
+            if j < out.split {
+                out.force[j - out.base] -= f;
+                out.stiffness[j - out.base] += nf.stiffness;
+            } else {
+                out.spill_force[j - out.split] -= f;
+                out.spill_stiffness[j - out.split] += nf.stiffness;
+            }
+        }
+        (force_sum, closed)
+    }
+}
+
+/// `a()` on this thread and `b()` on a thread of its own, at the same time, when rayon's
+/// pool has more than one thread (`RAYON_NUM_THREADS`); otherwise, or if no thread can be
+/// had, `b()` here after `a()`. Not on the pool itself: its idle workers spin for work while
+/// the relaxation goes on between two force evaluations on this thread, and take the cores
+/// from it (measured: a 40,000-sphere FIRE iteration 25 % slower than on one thread).
+fn both<A, B: Send>(a: impl FnOnce() -> A, b: impl FnOnce() -> B + Send) -> (A, B) {
+    // `b` waits here until a thread takes it, so that it is still at hand if none can.
+    let slot = std::sync::Mutex::new(Some(b));
+    let take = || {
+        slot.lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+            .take()
+    };
+    std::thread::scope(|scope| {
+        let thread = (rayon::current_num_threads() > 1)
+            .then(|| {
+                std::thread::Builder::new()
+                    .spawn_scoped(scope, || take().map(|b| b()))
+                    .ok()
+            })
+            .flatten();
+        let a = a();
+        let b = thread.and_then(|t| t.join().unwrap_or_else(|e| std::panic::resume_unwind(e)));
+        (
+            a,
+            b.or_else(|| take().map(|b| b()))
+                .expect("b runs on one thread or the other"),
+        )
+    })
 }
 
 #[cfg(test)]
@@ -497,6 +699,112 @@ mod tests {
             }
         }
         f
+    }
+
+    /// A jittered face-centred cubic bed on a floor, every sphere touching or near its
+    /// twelve neighbours: a list long enough to be split.
+    fn lattice_bed(cells: [usize; 3]) -> Scene {
+        let r = 1.25e-4;
+        let mut seed = 12345u64;
+        let mut jitter = || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            0.01 * r * ((seed >> 11) as Real / (1u64 << 53) as Real - 0.5)
+        };
+        let a = 2.0 * r * Real::sqrt(2.0) * 0.999;
+        let mut centers = Vec::new();
+        for z in 0..cells[2] {
+            for y in 0..cells[1] {
+                for x in 0..cells[0] {
+                    for b in [
+                        [0.0, 0.0, 0.0],
+                        [0.5, 0.5, 0.0],
+                        [0.5, 0.0, 0.5],
+                        [0.0, 0.5, 0.5],
+                    ] {
+                        centers.push(Vec3::new(
+                            (x as Real + b[0]) * a + jitter(),
+                            (y as Real + b[1]) * a + jitter(),
+                            (z as Real + b[2]) * a + r + jitter(),
+                        ));
+                    }
+                }
+            }
+        }
+        let n = centers.len();
+        let mat = Material {
+            young_modulus: 7e9,
+            poisson_ratio: 0.35,
+        };
+        Scene {
+            materials: vec![mat; n],
+            centers,
+            radii: vec![r; n],
+            walls: vec![Wall::plane("floor", Vec3::zeros(), Vec3::z())],
+        }
+    }
+
+    #[test]
+    fn a_list_in_two_halves_sums_as_one_pass_and_the_same_on_one_thread_as_on_two() {
+        let scene = lattice_bed([9, 9, 16]);
+        let mut list = ContactList::build(&scene, &mut NeighbourSearch::new(), 0.15 * 1.25e-4);
+        list.take_hertz_form(&Hertz);
+        let halves = list
+            .halves
+            .expect("a list of more than 20,000 pairs is split");
+        assert!(halves.spill_end > halves.particle, "{halves:?}");
+        let mut whole = list.clone();
+        whole.halves = None;
+        let n = scene.len();
+        // Forces, stiffnesses, each candidate's force, their sum and count.
+        let eval = |list: &ContactList| {
+            let (mut f, mut k, mut p) =
+                (vec![Vec3::zeros(); n], vec![0.0; n], vec![0.0; list.len()]);
+            let sums = forces(
+                &scene,
+                &Hertz,
+                list,
+                &[],
+                &scene.centers,
+                &mut f,
+                &mut k,
+                Some(&mut p),
+            );
+            (f, k, p, sums)
+        };
+        let one_thread = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .unwrap();
+        let two_threads = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap();
+        let split = two_threads.install(|| eval(&list));
+        assert_eq!(
+            split,
+            one_thread.install(|| eval(&list)),
+            "one thread against two"
+        );
+        let (f, k, p, (force_sum, closed)) = one_thread.install(|| eval(&whole));
+        // Each candidate's force is the same; a particle's sums are the same bits unless
+        // both halves add to it, and the same to round-off there.
+        assert_eq!((&split.2, split.3.1), (&p, closed));
+        assert!((split.3.0 - force_sum).abs() <= 1e-12 * force_sum);
+        let spilled = halves.particle..halves.spill_end;
+        let mut rounded = 0;
+        for q in 0..n {
+            if spilled.contains(&q) {
+                assert!((split.0[q] - f[q]).norm() <= 1e-12 * f[q].norm().max(k[q] * 1e-9));
+                assert!((split.1[q] - k[q]).abs() <= 1e-12 * k[q]);
+                rounded += usize::from(split.0[q] != f[q] || split.1[q] != k[q]);
+            } else {
+                assert_eq!((split.0[q], split.1[q]), (f[q], k[q]), "particle {q}");
+            }
+        }
+        // The round-off does show in the spill, so the comparison there is not vacuous.
+        assert!(rounded > 0);
     }
 
     #[test]
