@@ -572,7 +572,7 @@ impl Pairs<'_> {
         Some((i, j, d * (nf.force / dist), nf))
     }
 
-    /// The hertz coefficients of the list, if it has them.
+    /// The Hertz coefficients of the list, if it has them.
     fn form(&self) -> Option<&[Real]> {
         (!self.list.hertz_form.is_empty()).then_some(&self.list.hertz_form[..])
     }
