@@ -69,8 +69,9 @@ pub struct Halves {
 }
 
 impl Halves {
-    /// Candidates from which a list is split: 20,000 (about 4,000 spheres), above which a
-    /// force evaluation outweighs the hand-off to a second thread many times over.
+    /// Candidates from which a list is split: 20,000 (about 4,000 spheres). A thread's
+    /// hand-off costs tens of microseconds; measured, the force loop of 28,220 pairs takes
+    /// 0.72 of its one-pass time in halves (ARCHITECTURE.md).
     pub const FROM: usize = 20_000;
 
     /// The halves of `reach`, split at the first particle boundary from its middle on.
