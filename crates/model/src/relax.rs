@@ -631,35 +631,66 @@ impl Pairs<'_> {
     }
 }
 
-/// `a()` on this thread and `b()` on a thread of its own, at the same time, when rayon's
-/// pool has more than one thread (`RAYON_NUM_THREADS`); otherwise, or if no thread can be
-/// had, `b()` here after `a()`. Not on the pool itself: its idle workers spin for work while
-/// the relaxation goes on between two force evaluations on this thread, and take the cores
-/// from it (measured: a 40,000-sphere FIRE iteration 25 % slower than on one thread).
+/// `a()` on this thread and `b()` on the relaxation's helper thread, at the same time, when
+/// rayon's pool has more than one thread (`RAYON_NUM_THREADS`); otherwise, or if the helper
+/// could not be had, `b()` here after `a()`.
+///
+/// The helper is a rayon pool of one thread of its own ([`helper`]), not the global pool:
+/// from outside it, `rayon::join` runs both closures on its workers, whose spinning for work
+/// then takes a core from the relaxation's serial part (measured: a 40,000-sphere FIRE
+/// iteration 25 % slower than on one thread). This thread waits for `b` by spinning too: `a`
+/// and `b` are the two halves of one pass and end within microseconds of each other, which a
+/// sleep and a wake-up would cost several times over.
 fn both<A, B: Send>(a: impl FnOnce() -> A, b: impl FnOnce() -> B + Send) -> (A, B) {
-    // `b` waits here until a thread takes it, so that it is still at hand if none can.
-    let slot = std::sync::Mutex::new(Some(b));
-    let take = || {
-        slot.lock()
-            .unwrap_or_else(std::sync::PoisonError::into_inner)
-            .take()
-    };
-    std::thread::scope(|scope| {
-        let thread = (rayon::current_num_threads() > 1)
-            .then(|| {
-                std::thread::Builder::new()
-                    .spawn_scoped(scope, || take().map(|b| b()))
-                    .ok()
-            })
-            .flatten();
+    use std::sync::atomic::{AtomicBool, Ordering};
+    let Some(pool) = (rayon::current_num_threads() > 1).then(helper).flatten() else {
         let a = a();
-        let b = thread.and_then(|t| t.join().unwrap_or_else(|e| std::panic::resume_unwind(e)));
-        (
-            a,
-            b.or_else(|| take().map(|b| b()))
-                .expect("b runs on one thread or the other"),
-        )
-    })
+        return (a, b());
+    };
+    /// Sets its flag when dropped, so that a panic in `b` ends the wait as well (the scope
+    /// then resumes it here).
+    struct Done<'a>(&'a AtomicBool);
+    impl Drop for Done<'_> {
+        fn drop(&mut self) {
+            self.0.store(true, Ordering::Release);
+        }
+    }
+    let done = AtomicBool::new(false);
+    let mut out = None;
+    let a = pool.in_place_scope(|scope| {
+        scope.spawn(|_| {
+            let _done = Done(&done);
+            out = Some(b());
+        });
+        let a = a();
+        let mut spins = 0_u32;
+        while !done.load(Ordering::Acquire) {
+            // On a machine with fewer free cores than threads, give the helper this one.
+            if spins < 4_096 {
+                spins += 1;
+                std::hint::spin_loop();
+            } else {
+                std::thread::yield_now();
+            }
+        }
+        a
+    });
+    (a, out.expect("b ran, or its panic was resumed"))
+}
+
+/// The relaxation's helper thread: a rayon pool of one thread, made at the first call; `None`
+/// if it could not be made.
+fn helper() -> Option<&'static rayon::ThreadPool> {
+    static HELPER: std::sync::OnceLock<Option<rayon::ThreadPool>> = std::sync::OnceLock::new();
+    HELPER
+        .get_or_init(|| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(1)
+                .thread_name(|_| "grainpress-relax".into())
+                .build()
+                .ok()
+        })
+        .as_ref()
 }
 
 #[cfg(test)]
