@@ -177,10 +177,12 @@ fn nonlocal_at_zero_scale_reproduces_hertz_on_a_die_run() {
 #[test]
 fn conjugate_gradients_reach_the_equilibrium_of_cholesky() {
     let (_, bed) = jammed_bed();
-    let direct = continue_from(bed.path(), "[law.hertz]", 0.35, 5, 0.75);
+    // FIRE hands over, so that Newton has steps to solve.
+    let law = "[law.hertz]\n[solver.relax]\nhandover = 1e-5";
+    let direct = continue_from(bed.path(), law, 0.35, 5, 0.75);
     let cg = continue_from(
         bed.path(),
-        "[law.hertz]\n[solver]\nlinear = \"cg\"",
+        &format!("{law}\n[solver]\nlinear = \"cg\""),
         0.35,
         5,
         0.75,
@@ -236,7 +238,8 @@ fn a_reused_cholesky_factor_reaches_the_equilibrium_of_one_factorisation_per_ite
 #[test]
 fn gmres_reaches_the_nonlocal_equilibrium_of_lu() {
     let (_, bed) = jammed_bed();
-    let law = "[law.nonlocal]\n[solver]\nlinear =";
+    // FIRE hands over, so that the coupled Newton has steps to solve.
+    let law = "[law.nonlocal]\n[solver.relax]\nhandover = 1e-5\n[solver]\nlinear =";
     let lu = continue_from(bed.path(), &format!("{law} \"lu\""), 0.35, 5, 0.75);
     let gmres = continue_from(bed.path(), &format!("{law} \"gmres\""), 0.35, 5, 0.75);
     assert!(

@@ -36,11 +36,14 @@ pub struct RelaxConfig {
     /// See `window`.
     pub min_reduction: Real,
     /// FIRE hands over to Newton when the largest force imbalance is at most this fraction
-    /// of the mean contact force: the bed carries load through a balanced network, and
-    /// Newton, converging quadratically from there, lands far inside the tolerance in a few
-    /// iterations, where FIRE, converging linearly, would stop at its edge. In a floppy bed
-    /// the forces vanish instead of balancing (the ratio stays of order one) and FIRE relaxes
-    /// it to the tolerance; so it does when the tolerance is looser than this.
+    /// of the mean contact force. 0, the default, relaxes to the tolerance: Newton then
+    /// finishes only the solves where FIRE stalls (at the jamming onset) or spends its
+    /// iterations. From a balanced network Newton converges quadratically, in 1-5
+    /// iterations, but each of them assembles and factorises the stiffness, and on a jammed
+    /// bed that costs more than the FIRE iterations that take the imbalance from 1e-5 of the
+    /// mean contact force (the old default) down to the tolerance (ARCHITECTURE.md, "FIRE to
+    /// the tolerance"). In a floppy bed the forces vanish instead of balancing (the ratio
+    /// stays of order one), and FIRE relaxes it to the tolerance whatever this is.
     pub handover: Real,
     /// When FIRE stalls while the largest imbalance is still above this fraction of the mean
     /// contact force (a network far from balance, as at the jamming onset, where Newton's
@@ -57,7 +60,7 @@ impl Default for RelaxConfig {
             max_iterations: 50_000,
             window: 2_000,
             min_reduction: 1.0,
-            handover: 1e-5,
+            handover: 0.0,
             restart_ratio: 1e-3,
         }
     }

@@ -1,6 +1,7 @@
 //! The FIRE relaxation that runs before Newton for pairwise laws: it must relax an
-//! unloaded bed by itself, hand a loaded one to Newton close enough for a few quadratic
-//! iterations, and reach the same equilibrium as Newton alone.
+//! unloaded bed by itself, relax a loaded one to the tolerance by itself (the default) or,
+//! with a hand-over level, hand it to Newton close enough for a few quadratic iterations,
+//! and reach the same equilibrium as Newton alone.
 
 use grainpress_core::{Material, Real, Vec3};
 use grainpress_geom::Wall;
@@ -123,7 +124,10 @@ fn block(relax: RelaxConfig) -> (System, SolveReport) {
 
 #[test]
 fn a_loaded_block_is_handed_to_newton_and_matches_newton_alone() {
-    let (with, rep) = block(RelaxConfig::default());
+    let (with, rep) = block(RelaxConfig {
+        handover: 1e-5,
+        ..Default::default()
+    });
     let (without, rep0) = block(off());
     assert!(rep.relax_iterations > 0 && rep0.relax_iterations == 0);
     // Handed over inside Newton's quadratic range: a few iterations at most.
@@ -142,6 +146,26 @@ fn a_loaded_block_is_handed_to_newton_and_matches_newton_alone() {
     for f in &wall {
         assert!((f - wall[0]).abs() <= 1e-8 * wall[0], "{f} vs {}", wall[0]);
     }
+}
+
+#[test]
+fn a_loaded_block_is_relaxed_to_the_tolerance_without_newton() {
+    let (with, rep) = block(RelaxConfig::default());
+    let (without, _) = block(off());
+    assert_eq!(rep.iterations, 0, "Newton was needed: {rep:?}");
+    assert!(rep.relax_iterations > 0, "{rep:?}");
+    // Balanced to the tolerance, 1e-8 of the mean contact force (Newton alone lands far
+    // inside it), in a block whose stiffest contact holds it within a few 1e-9 of a radius.
+    let e = rep.outcome.final_error();
+    assert!(e <= 1.0, "{e}");
+    let moved = with
+        .scene
+        .centers
+        .iter()
+        .zip(&without.scene.centers)
+        .map(|(a, b)| (a - b).norm())
+        .fold(0.0, Real::max);
+    assert!(moved <= 1e-8 * R && moved > 0.0, "{moved}");
 }
 
 /// 27 spheres in a 3x3x3 block squeezed by six planes, each pushed off its place by a
