@@ -786,7 +786,7 @@ mod tests {
         list.take_hertz_form(&Hertz);
         let halves = list
             .halves
-            .expect("a list of more than 20,000 pairs is split");
+            .expect("a list of more than 4,096 pairs is split");
         assert!(halves.spill_end > halves.particle, "{halves:?}");
         let mut whole = list.clone();
         whole.halves = None;
