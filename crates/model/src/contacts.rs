@@ -69,12 +69,11 @@ pub struct Halves {
 }
 
 impl Halves {
-    /// Candidates from which a list is split: 4,096 (about 800 spheres once jammed).
-    /// Measured with the helper thread (ARCHITECTURE.md): the jammed steps of the
-    /// 1,000-sphere bed (about 5,000 pairs) take 0.79 of their one-pass time, those of the
-    /// 2,000-sphere default 0.80; split from 2,000 pairs, the 1,000-sphere onset (about
-    /// 3,000) gains nothing per iteration for half as much CPU time again.
-    pub const FROM: usize = 4_096;
+    /// Candidates from which a list is split: 20,000 (about 4,000 spheres); measured, the
+    /// force loop of 28,220 pairs takes 0.72 of its one-pass time in halves. Split from
+    /// 4,096, the 1,000-sphere run was faster on an idle machine but took twice as long
+    /// beside one busy thread, each of its short passes waiting for a core (ARCHITECTURE.md).
+    pub const FROM: usize = 20_000;
 
     /// The halves of `reach`, split at the first particle boundary from its middle on.
     fn of(reach: &[(u32, u32, Real)]) -> Option<Self> {

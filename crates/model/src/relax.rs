@@ -641,45 +641,39 @@ impl Pairs<'_> {
 /// The helper is a rayon pool of one thread of its own ([`helper`]), not the global pool:
 /// from outside it, `rayon::join` runs both closures on its workers, whose spinning for work
 /// then takes a core from the relaxation's serial part (measured: a 40,000-sphere FIRE
-/// iteration 25 % slower than on one thread). This thread waits for `b` by spinning too: `a`
-/// and `b` are the two halves of one pass and end within microseconds of each other, which a
-/// sleep and a wake-up would cost several times over.
+/// iteration 25 % slower than on one thread). This thread waits for `b` by spinning first:
+/// `a` and `b` are the two halves of one pass and end within microseconds of each other,
+/// which a sleep and a wake-up would cost several times over; but only briefly, for on a
+/// busy machine the helper may wait for a core, and a spinning thread would hold one.
 fn both<A, B: Send>(a: impl FnOnce() -> A, b: impl FnOnce() -> B + Send) -> (A, B) {
     use std::sync::atomic::{AtomicBool, Ordering};
     let Some(pool) = (rayon::current_num_threads() > 1).then(helper).flatten() else {
         let a = a();
         return (a, b());
     };
-    /// Sets its flag when dropped, so that a panic in `b` ends the wait as well (the scope
-    /// then resumes it here).
-    struct Done<'a>(&'a AtomicBool);
-    impl Drop for Done<'_> {
-        fn drop(&mut self) {
-            self.0.store(true, Ordering::Release);
-        }
-    }
     let done = AtomicBool::new(false);
     let mut out = None;
     let a = pool.in_place_scope(|scope| {
         scope.spawn(|_| {
-            let _done = Done(&done);
             out = Some(b());
+            done.store(true, Ordering::Release);
         });
         let a = a();
-        let mut spins = 0_u32;
-        while !done.load(Ordering::Acquire) {
-            // On a machine with fewer free cores than threads, give the helper this one.
-            if spins < 4_096 {
-                spins += 1;
-                std::hint::spin_loop();
-            } else {
-                std::thread::yield_now();
+        // A short spin (tens of microseconds); past it the helper has no core to itself (the
+        // machine is busy), and the scope's end waits for it asleep instead.
+        for _ in 0..SPINS {
+            if done.load(Ordering::Acquire) {
+                break;
             }
+            std::hint::spin_loop();
         }
         a
     });
     (a, out.expect("b ran, or its panic was resumed"))
 }
+
+/// Spins of [`both`]'s wait for the helper before it sleeps.
+const SPINS: u32 = 4_096;
 
 /// The relaxation's helper thread: a rayon pool of one thread, made at the first call; `None`
 /// if it could not be made.
@@ -786,7 +780,7 @@ mod tests {
         list.take_hertz_form(&Hertz);
         let halves = list
             .halves
-            .expect("a list of more than 4,096 pairs is split");
+            .expect("a list of more than 20,000 pairs is split");
         assert!(halves.spill_end > halves.particle, "{halves:?}");
         let mut whole = list.clone();
         whole.halves = None;
