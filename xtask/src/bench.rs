@@ -35,6 +35,68 @@ pub fn machine() -> Value {
     })
 }
 
+/// The threads the run's rayon pool has: `RAYON_NUM_THREADS` if set to a positive count (the
+/// run inherits this process's environment), else the cores, as rayon takes them.
+fn threads() -> usize {
+    std::env::var("RAYON_NUM_THREADS")
+        .ok()
+        .and_then(|v| v.trim().parse::<usize>().ok())
+        .filter(|&n| n > 0)
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+}
+
+/// The one-minute load average, from /proc/loadavg (None where there is none).
+fn load_average() -> Option<f64> {
+    std::fs::read_to_string("/proc/loadavg")
+        .ok()?
+        .split_whitespace()
+        .next()?
+        .parse()
+        .ok()
+}
+
+/// The commit checked out in `root` and whether tracked files differ from it (None outside
+/// a git checkout).
+fn commit(root: &Path) -> Option<(String, bool)> {
+    let git = |args: &[&str]| {
+        let out = std::process::Command::new("git")
+            .current_dir(root)
+            .args(args)
+            .output()
+            .ok()?;
+        out.status
+            .success()
+            .then(|| String::from_utf8_lossy(&out.stdout).trim().to_string())
+    };
+    let id = git(&["rev-parse", "HEAD"])?;
+    let dirty = !git(&["status", "--porcelain", "--untracked-files=no"])?.is_empty();
+    Some((id, dirty))
+}
+
+/// What a run's times depend on besides the code and the machine, taken as it starts: the
+/// commit, the threads and how busy the machine already is (a run beside another gets about
+/// half of this 2-core machine).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Conditions {
+    /// The commit and whether the checkout differed from it.
+    pub commit: Option<(String, bool)>,
+    /// The run's rayon threads.
+    pub threads: usize,
+    /// The one-minute load average just before the run.
+    pub load_average: Option<f64>,
+}
+
+impl Conditions {
+    /// Those of a run about to start in `root`.
+    pub fn now(root: &Path) -> Self {
+        Self {
+            commit: commit(root),
+            threads: threads(),
+            load_average: load_average(),
+        }
+    }
+}
+
 /// Builds the release driver, runs `config` with it and writes the record; returns its path
 /// and a one-line summary. The run is a separate process of the release build, so the
 /// numbers are those a user gets (the xtask itself is built with debug assertions).
@@ -66,6 +128,7 @@ pub fn bench(
         anyhow::bail!("cargo build --release -p grainpress-driver failed ({built})");
     }
     let exe = root.join("target/release/grainpress");
+    let conditions = Conditions::now(root);
     let t = Instant::now();
     let mut run = std::process::Command::new(&exe);
     run.arg("run")
@@ -97,6 +160,7 @@ pub fn bench(
         wall_s,
         time_limit,
         resume: resumed,
+        conditions,
     };
     let (record, line) = record(&run, &out)?;
     let path = root.join("target/bench").join(format!("{name}.json"));
@@ -116,6 +180,8 @@ pub struct Run<'a> {
     pub time_limit: Option<f64>,
     /// The checkpoint it went on from.
     pub resume: Option<Resumed<'a>>,
+    /// How it was started.
+    pub conditions: Conditions,
 }
 
 /// Where a resumed run started: its checkpoint, the step written into it and the totals it
@@ -194,10 +260,23 @@ pub fn record(run: &Run<'_>, out: &Path) -> Result<(Value, String)> {
     let (from_step, from_newton, from_relax) =
         resumed.map_or((0, 0, 0), |r| (r.step, r.newton_iters, r.relax_iters));
     let steps_in_run = count("steps_done").saturating_sub(from_step);
+    // When the run started, by its own log's clock (its first line).
+    let started = std::fs::read_to_string(out.join("log.jsonl"))
+        .ok()
+        .and_then(|log| {
+            let first: Value = serde_json::from_str(log.lines().next()?).ok()?;
+            Some(first["timestamp"].clone())
+        })
+        .unwrap_or(Value::Null);
+    let c = &run.conditions;
     let record = json!({
         "config": run.config.display().to_string(),
         "command": run.command,
         "machine": machine(),
+        "started": started,
+        "commit": c.commit.as_ref().map(|(id, dirty)| json!({"id": id, "dirty": dirty})),
+        "threads": c.threads,
+        "load_average_at_start": c.load_average,
         "build": "release",
         "n_particles": summary["n_particles"],
         "law": summary["law"],
@@ -293,12 +372,23 @@ mod tests {
     fn a_resumed_run_is_recorded_with_its_checkpoint_and_its_own_steps() {
         let dir = tempfile::tempdir().unwrap();
         let ck = resumed_outputs(dir.path());
+        std::fs::write(
+            dir.path().join("log.jsonl"),
+            "{\"timestamp\":\"2026-01-02T03:04:05.6Z\",\"level\":\"INFO\"}\n\
+             {\"timestamp\":\"2026-01-02T03:09:00Z\",\"level\":\"INFO\"}\n",
+        )
+        .unwrap();
         let run = Run {
             config: Path::new("configs/x.toml"),
             command: "cargo xtask bench reference configs/x.toml --resume ck.json",
             wall_s: 4.2,
             time_limit: Some(60.0),
             resume: Some(Resumed::read(&ck).unwrap()),
+            conditions: Conditions {
+                commit: Some(("0123abc".into(), true)),
+                threads: 1,
+                load_average: Some(1.02),
+            },
         };
         let (r, line) = record(&run, dir.path()).unwrap();
         assert_eq!(r["resumed_from"]["step"], 2);
@@ -315,6 +405,10 @@ mod tests {
         assert_eq!(r["per_step"][2]["converged"], false);
         assert_eq!(r["per_step"][3]["substeps"], 2.0);
         assert_eq!(r["phases_s"]["factorisation"], 2.0);
+        assert_eq!(r["commit"], json!({"id": "0123abc", "dirty": true}));
+        assert_eq!(r["threads"], 1);
+        assert_eq!(r["load_average_at_start"], 1.02);
+        assert_eq!(r["started"], "2026-01-02T03:04:05.6Z");
         assert!(
             line.contains("4 of 10 steps to rho 0.6300 (resumed after step 2: 2 steps in this run) (1 accepted"),
             "{line}"
@@ -331,9 +425,12 @@ mod tests {
             wall_s: 9.0,
             time_limit: None,
             resume: None,
+            conditions: Conditions::default(),
         };
         let (r, line) = record(&run, dir.path()).unwrap();
         assert_eq!(r["resumed_from"], Value::Null);
+        assert_eq!(r["commit"], Value::Null);
+        assert_eq!(r["started"], Value::Null);
         assert_eq!(r["steps_in_run"], 4);
         assert_eq!(r["newton_iters_in_run"], 9);
         assert!(!line.contains("resumed"), "{line}");
