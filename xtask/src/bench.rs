@@ -35,16 +35,6 @@ pub fn machine() -> Value {
     })
 }
 
-/// The threads the run's rayon pool has: `RAYON_NUM_THREADS` if set to a positive count (the
-/// run inherits this process's environment), else the cores, as rayon takes them.
-fn threads() -> usize {
-    std::env::var("RAYON_NUM_THREADS")
-        .ok()
-        .and_then(|v| v.trim().parse::<usize>().ok())
-        .filter(|&n| n > 0)
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
-}
-
 /// The one-minute load average, from /proc/loadavg (None where there is none).
 fn load_average() -> Option<f64> {
     std::fs::read_to_string("/proc/loadavg")
@@ -74,14 +64,12 @@ fn commit(root: &Path) -> Option<(String, bool)> {
 }
 
 /// What a run's times depend on besides the code and the machine, taken as it starts: the
-/// commit, the threads and how busy the machine already is (a run beside another gets about
-/// half of this 2-core machine).
+/// commit and how busy the machine already is (a run beside another gets about half of this
+/// 2-core machine). Its threads are the run's own report (summary.json).
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Conditions {
     /// The commit and whether the checkout differed from it.
     pub commit: Option<(String, bool)>,
-    /// The run's rayon threads.
-    pub threads: usize,
     /// The one-minute load average just before the run.
     pub load_average: Option<f64>,
 }
@@ -91,7 +79,6 @@ impl Conditions {
     pub fn now(root: &Path) -> Self {
         Self {
             commit: commit(root),
-            threads: threads(),
             load_average: load_average(),
         }
     }
@@ -275,7 +262,7 @@ pub fn record(run: &Run<'_>, out: &Path) -> Result<(Value, String)> {
         "machine": machine(),
         "started": started,
         "commit": c.commit.as_ref().map(|(id, dirty)| json!({"id": id, "dirty": dirty})),
-        "threads": c.threads,
+        "threads": summary["threads"],
         "load_average_at_start": c.load_average,
         "build": "release",
         "n_particles": summary["n_particles"],
@@ -344,7 +331,7 @@ mod tests {
             "relax_s": 5.0, "evaluate_s": 0.5, "line_search_s": 0.2, "factor_s": 2.0,
             "solve_s": 0.1, "output_s": 0.1});
         let summary = json!({
-            "n_particles": 50, "law": "hertz", "peak_rss_bytes": 1048576,
+            "n_particles": 50, "law": "hertz", "peak_rss_bytes": 1048576, "threads": 1,
             "jamming_onset": {"step": 2, "rho": 0.61},
             "protocol": {"steps_done": 4, "steps": 10, "newton_iters_total": 9,
                 "relax_iters_total": 700, "cutbacks": 1, "unconverged_steps": [3],
@@ -386,7 +373,6 @@ mod tests {
             resume: Some(Resumed::read(&ck).unwrap()),
             conditions: Conditions {
                 commit: Some(("0123abc".into(), true)),
-                threads: 1,
                 load_average: Some(1.02),
             },
         };

@@ -134,6 +134,8 @@ struct Summary<'a> {
     linear: &'a LinearCounters,
     neighbour_builds: u64,
     peak_rss_bytes: u64,
+    /// The threads of rayon's pool the run had (`RAYON_NUM_THREADS`, else the cores).
+    threads: usize,
 }
 
 #[derive(Debug, Serialize, Deserialize, Clone, Copy, PartialEq)]
@@ -653,6 +655,7 @@ pub fn run(
         linear: &linear,
         neighbour_builds: c.neighbour_builds,
         peak_rss_bytes: peak_rss_bytes(),
+        threads: rayon::current_num_threads(),
     };
     out.write_json("summary.json", &s)?;
     Ok(RunResult {

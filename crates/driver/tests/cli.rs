@@ -231,6 +231,33 @@ fn a_small_run_writes_every_output_file() {
     assert!(!steps.contains("NaN"));
 }
 
+/// summary.json says how many threads the run had, as `RAYON_NUM_THREADS` sets them.
+#[test]
+fn the_summary_names_the_threads_of_the_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("run.toml");
+    std::fs::write(&cfg, GOOD).unwrap();
+    for threads in [1, 2] {
+        let out = dir.path().join(format!("out{threads}"));
+        let o = Command::new(env!("CARGO_BIN_EXE_grainpress"))
+            .env("RAYON_NUM_THREADS", threads.to_string())
+            .args([
+                "run",
+                cfg.to_str().unwrap(),
+                "--out",
+                out.to_str().unwrap(),
+                "--quiet",
+            ])
+            .output()
+            .expect("grainpress runs");
+        assert!(o.status.success(), "{}", stderr(&o));
+        let summary: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap())
+                .unwrap();
+        assert_eq!(summary["threads"], threads, "{summary}");
+    }
+}
+
 #[test]
 fn a_time_limit_stops_the_run_with_its_converged_steps_kept() {
     let long = GOOD.replace("steps = 5", "steps = 100000");
