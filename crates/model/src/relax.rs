@@ -97,6 +97,17 @@ const F_ALPHA: Real = 0.99;
 pub(crate) type Measure<'a> =
     dyn FnMut(&[Vec3], &mut [Real], &mut GammaWeights) -> (Real, Real, Option<Real>) + 'a;
 
+/// Whether the check after `iterations` reports progress in the log (it then takes the
+/// solver's full measure, with the energy): the first of the regular checks, every
+/// `check_every` iterations, in each `PROGRESS_EVERY` iterations. `check_every` need not
+/// divide `PROGRESS_EVERY`: a coupled relaxation checks every 3 iterations, and reports at
+/// 10,002, 20,001, 30,000 and so on (it used to report only at multiples of 30,000, past the
+/// budget of a bounded step). Where it divides, the reports fall on the multiples of
+/// `PROGRESS_EVERY`, as before.
+fn reports_progress(iterations: usize, check_every: usize) -> bool {
+    iterations.is_multiple_of(check_every) && iterations % PROGRESS_EVERY < check_every
+}
+
 /// FIRE's state, kept across neighbour-list rebuilds within one solve.
 #[derive(Clone, Debug)]
 pub(crate) struct Fire {
@@ -199,7 +210,7 @@ impl Fire {
         let mut check =
             |fire: &mut Self, centers: &[Vec3], shift: &mut [Real], weights: &mut GammaWeights| {
                 let (e, ratio, energy) = match accepted {
-                    Some(accepted) if !fire.reports_progress() => {
+                    Some(accepted) if !reports_progress(fire.iterations, check_every) => {
                         let (force_sum, closed) = forces(
                             scene,
                             law,
@@ -248,7 +259,7 @@ impl Fire {
                 let m = self.errors.len() - 1;
                 let progressed = m < self.window_start + window
                     || self.errors[m] < cfg.min_reduction * self.errors[m - window];
-                if self.reports_progress() {
+                if reports_progress(self.iterations, check_every) {
                     // At the level of the run log: a step at the onset of a large bed takes
                     // hours, and this is its sign of progress.
                     tracing::info!(
@@ -275,12 +286,6 @@ impl Fire {
                 }
             }
         }
-    }
-
-    /// Whether this iteration's check reports progress in the log: it then takes the
-    /// solver's full measure, with the energy.
-    fn reports_progress(&self) -> bool {
-        self.iterations.is_multiple_of(PROGRESS_EVERY)
     }
 
     /// Starts the dynamics afresh from rest, with a fresh progress window.
@@ -697,6 +702,40 @@ mod tests {
     use grainpress_law_hertz::Hertz;
 
     use super::*;
+
+    /// One progress report in every `PROGRESS_EVERY` iterations, at a regular check, for
+    /// any check cadence: a coupled relaxation (checks every 3) reports within a bounded
+    /// step's 20,000 iterations, and the pairwise one (every 10) on the multiples, as before.
+    #[test]
+    fn progress_is_reported_once_per_window_whatever_the_check_cadence() {
+        for every in [1, 3, 7, 10, COUPLED_CHECK_EVERY, CHECK_EVERY] {
+            let reports: Vec<usize> = (1..3 * PROGRESS_EVERY + every)
+                .filter(|&i| i.is_multiple_of(every) && reports_progress(i, every))
+                .collect();
+            assert_eq!(reports.len(), 3, "checks every {every}: {reports:?}");
+            for (w, &i) in reports.iter().enumerate() {
+                assert!(
+                    (w + 1) * PROGRESS_EVERY <= i && i < (w + 1) * PROGRESS_EVERY + every,
+                    "checks every {every}: report {w} at {i}"
+                );
+            }
+        }
+        assert_eq!(
+            (1..=2 * PROGRESS_EVERY + 2)
+                .filter(|&i| reports_progress(i, 3))
+                .collect::<Vec<_>>(),
+            [10_002, 20_001]
+        );
+        // A check off the cadence (the first after a list rebuild) never reports.
+        assert!(!reports_progress(10_001, 3) && !reports_progress(10_005, 10));
+        for i in (0..5 * PROGRESS_EVERY).step_by(10) {
+            assert_eq!(
+                reports_progress(i, 10),
+                i.is_multiple_of(PROGRESS_EVERY),
+                "{i}"
+            );
+        }
+    }
 
     /// The force loop with every candidate read from its full record, as the residual reads
     /// it: the compact loop must give the same bits.
