@@ -456,7 +456,7 @@ impl System {
             // the gammas), and a held-gamma Newton from there wanders off along the
             // network's soft modes while the coupled one converges in a few iterations.
             let frozen = self.nonlocal.is_some() && frozen_solves < MAX_FROZEN_SOLVES && {
-                let (error, ratio) = self.coupled_measure();
+                let (error, ratio, _) = self.coupled_measure();
                 error > 1.0 && ratio > self.config.relax.restart_ratio
             };
             let mut u = self.positions(frozen);
@@ -496,7 +496,7 @@ impl System {
                 frozen_solves += 1;
                 tracing::debug!(status = ?outcome.status, iterations = outcome.iterations, "positions solved at fixed gammas");
                 let failed = !(outcome.converged() || outcome.status == Status::Outdated);
-                let before = self.coupled_measure().0;
+                let (before, _, load_before) = self.coupled_measure();
                 if self.refresh_contacts() {
                     all_rebuilds += 1;
                 }
@@ -509,14 +509,13 @@ impl System {
                 if let Some(report) = time_up(self, iterations, all_rebuilds, relax_iterations) {
                     return report;
                 }
-                let after = self.coupled_measure().0;
-                // Newton at fixed gammas, a convex problem, found no equilibrium, and
-                // relaxation with the gammas free made the error grow: the gammas and the
-                // forces feed each other instead of settling (a limit point of the law).
-                if failed && after > before {
+                let (after, _, load_after) = self.coupled_measure();
+                if runs_away(failed, (before, load_before), (after, load_after)) {
                     tracing::warn!(
                         before,
                         after,
+                        load_before,
+                        load_after,
                         "no equilibrium: the nonlocal terms and the contact forces run away (a limit point of the law)"
                     );
                     outcome.status = Status::Diverged;
@@ -590,11 +589,13 @@ impl System {
         }
     }
 
-    /// The convergence measure of the coupled equations, and their largest imbalance over
-    /// the mean contact force.
-    fn coupled_measure(&self) -> (Real, Real) {
-        let (error, ratio, _) = self.measure_now();
-        (error, ratio)
+    /// The convergence measure of the coupled equations, their largest imbalance over the
+    /// mean contact force, and the mean contact force.
+    fn coupled_measure(&self) -> (Real, Real, Real) {
+        let u = self.positions(false);
+        let mut r = vec![0.0; u.len()];
+        let (e, ratio, mean) = EquilibriumProblem::new(self, false).scored(&u, &mut r, None, None);
+        (e.error, ratio, mean)
     }
 
     /// The convergence measure at the current state, the largest imbalance over the mean
@@ -848,6 +849,27 @@ const MAX_STAGNATION_RELAXATIONS: usize = 5;
 /// [`System::solve`]).
 const MAX_FROZEN_SOLVES: usize = 5;
 
+/// Growth of the mean contact force over one relaxation that, with the error growing too,
+/// marks a nonlocal solve as running away ([`runs_away`]).
+const RUNAWAY_LOAD_GROWTH: Real = 1.1;
+
+/// Whether a nonlocal solve has no equilibrium (a limit point of the law): Newton at fixed
+/// gammas, a convex problem, `failed`, and the relaxation with the gammas free that followed
+/// took the (error, mean contact force) from `before` to `after`, making the error grow
+/// while the load grew by more than [`RUNAWAY_LOAD_GROWTH`]: the gammas and the forces feed
+/// each other instead of settling.
+///
+/// The error alone is not the sign: the step after the 40,000-sphere jamming onset is a bed
+/// rearranging out of its compression, whose error moves between 1e4 and 1e7 tolerances from
+/// one relaxation to the next while its forces fall. There the error's growth alone stopped
+/// the nonlocal run with a limit point at rho 0.626, with contact forces of 1e-4 to 1e-3 N;
+/// the 500-sphere bed of the same spheres loses its solution at a mean contact force of
+/// about 22 N (nu 0.45, rho 0.89; physics.md 4.4), and its retries on the half step keep
+/// their load within 0.3 % over each relaxation.
+fn runs_away(failed: bool, before: (Real, Real), after: (Real, Real)) -> bool {
+    failed && after.0 > before.0 && after.1 > RUNAWAY_LOAD_GROWTH * before.1
+}
+
 /// Largest particle displacement per Newton step, as a fraction of the neighbour margin:
 /// a trust region that keeps a floppy particle from jumping past neighbours the list has
 /// not seen. Below the 45 % of the margin at which the list goes stale; measured on a
@@ -1029,7 +1051,8 @@ impl EquilibriumProblem<'_> {
         r: &mut [Real],
         jac: Option<&mut [Real]>,
     ) -> (Evaluation, Real) {
-        self.scored(u, r, jac, None)
+        let (e, ratio, _) = self.scored(u, r, jac, None);
+        (e, ratio)
     }
 
     /// [`EquilibriumProblem::measure`] of the residual alone, also taking the gamma weights
@@ -1040,7 +1063,8 @@ impl EquilibriumProblem<'_> {
         r: &mut [Real],
         weights: &mut GammaWeights,
     ) -> (Evaluation, Real) {
-        self.scored(u, r, None, Some(weights))
+        let (e, ratio, _) = self.scored(u, r, None, Some(weights));
+        (e, ratio)
     }
 
     fn scored(
@@ -1049,7 +1073,7 @@ impl EquilibriumProblem<'_> {
         r: &mut [Real],
         jac: Option<&mut [Real]>,
         weights: Option<&mut GammaWeights>,
-    ) -> (Evaluation, Real) {
+    ) -> (Evaluation, Real, Real) {
         let s = self.sys;
         let n3 = 3 * s.scene.len();
         let (energy, force_sum, closed, gamma_force) =
@@ -1069,6 +1093,28 @@ impl EquilibriumProblem<'_> {
             } else {
                 Real::INFINITY
             },
+            mean,
         )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A limit point needs the failed fixed-gamma Newton, the error's growth and the load's
+    /// growth together; a rearranging bed whose error grows as its forces fall is none.
+    #[test]
+    fn a_run_away_needs_the_load_to_grow_with_the_error() {
+        // The gammas and forces feeding each other: error and load both up.
+        assert!(runs_away(true, (4.8e6, 1.0e-3), (9.4e6, 2.0e-3)));
+        // The bed after the onset: the error up, the forces down (or flat).
+        assert!(!runs_away(true, (4.8e6, 1.0e-3), (9.4e6, 0.8e-3)));
+        assert!(!runs_away(true, (4.8e6, 22.18), (9.4e6, 22.22)));
+        // The error down, or Newton at fixed gammas converged: no sign either way.
+        assert!(!runs_away(true, (9.4e6, 1.0e-3), (4.8e6, 2.0e-3)));
+        assert!(!runs_away(false, (4.8e6, 1.0e-3), (9.4e6, 2.0e-3)));
+        // Just at the growth factor: not yet.
+        assert!(!runs_away(true, (1.0, 1.0), (2.0, RUNAWAY_LOAD_GROWTH)));
     }
 }
