@@ -862,10 +862,10 @@ const RUNAWAY_LOAD_GROWTH: Real = 1.1;
 /// The error alone is not the sign: the step after the 40,000-sphere jamming onset is a bed
 /// rearranging out of its compression, whose error moves between 1e4 and 1e7 tolerances from
 /// one relaxation to the next while its forces fall. There the error's growth alone stopped
-/// the nonlocal run with a limit point at rho 0.626, with contact forces of 1e-4 to 1e-3 N;
-/// the 500-sphere bed of the same spheres loses its solution at a mean contact force of
-/// about 22 N (nu 0.45, rho 0.89; physics.md 4.4), and its retries on the half step keep
-/// their load within 0.3 % over each relaxation.
+/// the nonlocal run with a limit point at rho 0.626, with contact forces of the order of
+/// 1e-3 N. The 500-sphere bed of the same spheres loses its solution at a mean contact force
+/// of about 22 N (nu 0.45, step 114, rho 0.89; physics.md 4.4), and there the forces
+/// overflow: this rule is not what stops it.
 fn runs_away(failed: bool, before: (Real, Real), after: (Real, Real)) -> bool {
     failed && after.0 > before.0 && after.1 > RUNAWAY_LOAD_GROWTH * before.1
 }
