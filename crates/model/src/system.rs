@@ -387,14 +387,14 @@ impl System {
             && error < report.outcome.final_error()
         {
             self.restore_state(&state);
-            let (e, _, norm) = self.measure_now();
+            let now = self.measure_now();
             tracing::debug!(
                 from = report.outcome.final_error(),
-                to = e,
+                to = now.error,
                 "unconverged solve: back to its state of least error"
             );
-            report.outcome.errors.push(e);
-            report.outcome.residual_norms.push(norm);
+            report.outcome.errors.push(now.error);
+            report.outcome.residual_norms.push(now.norm);
         }
         self.unloaded = self.unloaded_now();
         report
@@ -427,13 +427,13 @@ impl System {
             0
         };
         relax_iterations += self.relax(&mut all_rebuilds, newton.deadline, Relaxation::HandOver);
-        self.note(best, self.measure_now().0);
+        self.note(best, self.measure_now().error);
         // The run's time budget, checked after each relaxation (Newton checks it itself).
         let time_up = |sys: &Self, iterations, rebuilds, relax_iterations| {
             newton.past_deadline().then(|| SolveReport {
                 outcome: {
-                    let (error, _, norm) = sys.measure_now();
-                    Outcome::before_iterating(Status::TimeLimit, error, norm)
+                    let now = sys.measure_now();
+                    Outcome::before_iterating(Status::TimeLimit, now.error, now.norm)
                 },
                 iterations,
                 rebuilds,
@@ -456,8 +456,8 @@ impl System {
             // the gammas), and a held-gamma Newton from there wanders off along the
             // network's soft modes while the coupled one converges in a few iterations.
             let frozen = self.nonlocal.is_some() && frozen_solves < MAX_FROZEN_SOLVES && {
-                let (error, ratio, _) = self.coupled_measure();
-                error > 1.0 && ratio > self.config.relax.restart_ratio
+                let now = self.measure_now();
+                now.error > 1.0 && now.ratio > self.config.relax.restart_ratio
             };
             let mut u = self.positions(frozen);
             let mut outcome = {
@@ -496,7 +496,7 @@ impl System {
                 frozen_solves += 1;
                 tracing::debug!(status = ?outcome.status, iterations = outcome.iterations, "positions solved at fixed gammas");
                 let failed = !(outcome.converged() || outcome.status == Status::Outdated);
-                let (before, _, load_before) = self.coupled_measure();
+                let before = self.measure_now();
                 if self.refresh_contacts() {
                     all_rebuilds += 1;
                 }
@@ -505,21 +505,25 @@ impl System {
                 } else {
                     self.relax(&mut all_rebuilds, newton.deadline, Relaxation::HandOver)
                 };
-                self.note(best, self.measure_now().0);
+                let after = self.measure_now();
+                self.note(best, after.error);
                 if let Some(report) = time_up(self, iterations, all_rebuilds, relax_iterations) {
                     return report;
                 }
-                let (after, _, load_after) = self.coupled_measure();
-                if runs_away(failed, (before, load_before), (after, load_after)) {
+                if runs_away(
+                    failed,
+                    (before.error, before.mean),
+                    (after.error, after.mean),
+                ) {
                     tracing::warn!(
-                        before,
-                        after,
-                        load_before,
-                        load_after,
+                        before = before.error,
+                        after = after.error,
+                        load_before = before.mean,
+                        load_after = after.mean,
                         "no equilibrium: the nonlocal terms and the contact forces run away (a limit point of the law)"
                     );
                     outcome.status = Status::Diverged;
-                    outcome.errors.push(after);
+                    outcome.errors.push(after.error);
                     return SolveReport {
                         outcome,
                         iterations,
@@ -558,7 +562,7 @@ impl System {
                 self.refresh_contacts();
                 relax_iterations +=
                     self.relax(&mut all_rebuilds, newton.deadline, Relaxation::ToTolerance);
-                self.note(best, self.measure_now().0);
+                self.note(best, self.measure_now().error);
                 stagnations += 1;
                 if let Some(report) = time_up(self, iterations, all_rebuilds, relax_iterations) {
                     return report;
@@ -582,29 +586,24 @@ impl System {
             // than damped Newton steps cut to the trust region.
             relax_iterations +=
                 self.relax(&mut all_rebuilds, newton.deadline, Relaxation::HandOver);
-            self.note(best, self.measure_now().0);
+            self.note(best, self.measure_now().error);
             if let Some(report) = time_up(self, iterations, all_rebuilds, relax_iterations) {
                 return report;
             }
         }
     }
 
-    /// The convergence measure of the coupled equations, their largest imbalance over the
-    /// mean contact force, and the mean contact force.
-    fn coupled_measure(&self) -> (Real, Real, Real) {
+    /// The convergence measures of the (coupled) equations at the current state.
+    fn measure_now(&self) -> Measured {
         let u = self.positions(false);
         let mut r = vec![0.0; u.len()];
         let (e, ratio, mean) = EquilibriumProblem::new(self, false).scored(&u, &mut r, None, None);
-        (e.error, ratio, mean)
-    }
-
-    /// The convergence measure at the current state, the largest imbalance over the mean
-    /// contact force, and the norm of the residual.
-    fn measure_now(&self) -> (Real, Real, Real) {
-        let u = self.positions(false);
-        let mut r = vec![0.0; u.len()];
-        let (e, ratio) = EquilibriumProblem::new(self, false).measure(&u, &mut r, None);
-        (e.error, ratio, r.iter().map(|x| x * x).sum::<Real>().sqrt())
+        Measured {
+            error: e.error,
+            ratio,
+            mean,
+            norm: r.iter().map(|x| x * x).sum::<Real>().sqrt(),
+        }
     }
 
     /// True when solves start with FIRE relaxation (not disabled).
@@ -848,6 +847,18 @@ const MAX_STAGNATION_RELAXATIONS: usize = 5;
 /// Newton solves of the positions at fixed gammas in one solve of a per-particle law (see
 /// [`System::solve`]).
 const MAX_FROZEN_SOLVES: usize = 5;
+
+/// [`System::measure_now`]'s measures of a state.
+struct Measured {
+    /// The convergence measure (1 at the tolerance).
+    error: Real,
+    /// The largest imbalance over the mean contact force.
+    ratio: Real,
+    /// The mean contact force.
+    mean: Real,
+    /// The norm of the residual.
+    norm: Real,
+}
 
 /// Growth of the mean contact force over one relaxation that, with the error growing too,
 /// marks a nonlocal solve as running away ([`runs_away`]).
