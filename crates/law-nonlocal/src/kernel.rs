@@ -51,85 +51,60 @@ pub struct KernelValue {
     pub clamped: bool,
 }
 
-/// Piecewise polynomial on uniform panels of [lo, hi]: on each panel the local coordinate
-/// y in [-1, 1] and ascending monomial coefficients of a Chebyshev interpolant in y.
-#[derive(Clone, Debug)]
-pub(crate) struct PiecewisePoly<const N: usize> {
+/// `f` interpolated on `panels` uniform panels of [lo, hi] at the N Chebyshev points of each:
+/// per panel, the ascending monomial coefficients of the interpolant in the panel's local
+/// coordinate y in [-1, 1].
+fn chebyshev_panels<const N: usize>(
     lo: Real,
-    inv_h: Real,
-    coef: Vec<[Real; N]>,
-}
-
-impl<const N: usize> PiecewisePoly<N> {
-    /// Interpolates `f` at the N Chebyshev points of each of `panels` panels.
-    pub(crate) fn interpolate(
-        lo: Real,
-        hi: Real,
-        panels: usize,
-        mut f: impl FnMut(Real) -> Real,
-    ) -> Self {
-        let h = (hi - lo) / panels as Real;
-        let nodes: Vec<Real> = (0..N)
-            .map(|j| (PI * (j as Real + 0.5) / N as Real).cos())
-            .collect();
-        // Monomial coefficients of T_0 .. T_{N-1}.
-        let mut cheb_mono = vec![[0.0; N]; N];
-        cheb_mono[0][0] = 1.0;
-        if N > 1 {
-            cheb_mono[1][1] = 1.0;
+    hi: Real,
+    panels: usize,
+    mut f: impl FnMut(Real) -> Real,
+) -> Vec<[Real; N]> {
+    let h = (hi - lo) / panels as Real;
+    let nodes: Vec<Real> = (0..N)
+        .map(|j| (PI * (j as Real + 0.5) / N as Real).cos())
+        .collect();
+    // Monomial coefficients of T_0 .. T_{N-1}.
+    let mut cheb_mono = vec![[0.0; N]; N];
+    cheb_mono[0][0] = 1.0;
+    if N > 1 {
+        cheb_mono[1][1] = 1.0;
+    }
+    for k in 2..N {
+        for i in 0..N {
+            let shifted = if i > 0 {
+                2.0 * cheb_mono[k - 1][i - 1]
+            } else {
+                0.0
+            };
+            cheb_mono[k][i] = shifted - cheb_mono[k - 2][i];
         }
-        for k in 2..N {
-            for i in 0..N {
-                let shifted = if i > 0 {
-                    2.0 * cheb_mono[k - 1][i - 1]
-                } else {
-                    0.0
-                };
-                cheb_mono[k][i] = shifted - cheb_mono[k - 2][i];
-            }
-        }
-        let coef = (0..panels)
-            .map(|p| {
-                let mid = lo + h * (p as Real + 0.5);
-                let values: Vec<Real> = nodes.iter().map(|&y| f(mid + 0.5 * h * y)).collect();
-                let mut mono = [0.0; N];
-                for (k, row) in cheb_mono.iter().enumerate() {
-                    let scale = if k == 0 { 1.0 } else { 2.0 } / N as Real;
-                    let ck: Real = values
-                        .iter()
-                        .enumerate()
-                        .map(|(j, v)| v * (PI * k as Real * (j as Real + 0.5) / N as Real).cos())
-                        .sum::<Real>()
-                        * scale;
-                    for (m, r) in mono.iter_mut().zip(row) {
-                        *m += ck * r;
-                    }
+    }
+    (0..panels)
+        .map(|p| {
+            let mid = lo + h * (p as Real + 0.5);
+            let values: Vec<Real> = nodes.iter().map(|&y| f(mid + 0.5 * h * y)).collect();
+            let mut mono = [0.0; N];
+            for (k, row) in cheb_mono.iter().enumerate() {
+                let scale = if k == 0 { 1.0 } else { 2.0 } / N as Real;
+                let ck: Real = values
+                    .iter()
+                    .enumerate()
+                    .map(|(j, v)| v * (PI * k as Real * (j as Real + 0.5) / N as Real).cos())
+                    .sum::<Real>()
+                    * scale;
+                for (m, r) in mono.iter_mut().zip(row) {
+                    *m += ck * r;
                 }
-                mono
-            })
-            .collect();
-        Self {
-            lo,
-            inv_h: 1.0 / h,
-            coef,
-        }
-    }
-
-    /// Value and derivative at z (extrapolates from the end panels outside [lo, hi]).
-    #[inline]
-    pub(crate) fn eval(&self, z: Real) -> (Real, Real) {
-        let u = (z - self.lo) * self.inv_h;
-        // `as` saturates (NaN -> 0), so the index is always valid.
-        let i = (u as usize).min(self.coef.len() - 1);
-        let y = 2.0 * (u - i as Real) - 1.0;
-        let (v, d) = horner(&self.coef[i], y);
-        (v, 2.0 * self.inv_h * d)
-    }
+            }
+            mono
+        })
+        .collect()
 }
 
 /// Piecewise polynomial of s on (0, 1] with panels graded by binade: each [2^e, 2^(e+1)),
 /// from the binade of `lo` up to [1/2, 1], is cut into 2^[`LOG2_PANELS_PER_BINADE`] equal
-/// panels, on each the local monomials of a Chebyshev interpolant as in [`PiecewisePoly`].
+/// panels, on each the local monomials of a Chebyshev interpolant ([`chebyshev_panels`]).
 /// The panel and its local coordinate are read off the bits of s, without a logarithm or a
 /// division, and a function with a pole or a logarithm at s = 0 is resolved to the same
 /// relative accuracy in every binade.
@@ -147,13 +122,7 @@ impl<const N: usize> GradedPoly<N> {
         let coef = (e_min..0)
             .flat_map(|e| {
                 let start = Real::powi(2.0, e);
-                PiecewisePoly::<N>::interpolate(
-                    start,
-                    2.0 * start,
-                    1 << LOG2_PANELS_PER_BINADE,
-                    &mut f,
-                )
-                .coef
+                chebyshev_panels::<N>(start, 2.0 * start, 1 << LOG2_PANELS_PER_BINADE, &mut f)
             })
             .collect();
         Self { e_min, coef }

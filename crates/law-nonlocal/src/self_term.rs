@@ -11,10 +11,12 @@
 //! the 1/s singularity of the kernel; the `ln(sin phi)` of the kernel's logarithm is integrated
 //! in closed form. Then `s = (u_c + pi p0 a (1 - nu^2)/(2E)) E R / P`.
 //!
-//! [`SelfTerm::new`] tabulates s in `ln(a/R)` over [0.01, 0.6] (12 panels, degree 9 Chebyshev
-//! interpolants); [`SelfTerm::eval`] costs one logarithm and one Horner chain.
+//! [`SelfTerm::new`] tabulates s in a/R itself on panels graded by binade, as the cross
+//! kernel's table is (8 panels per binade from 2^-7, degree 8 Chebyshev interpolants stored as
+//! local monomials; [`crate::kernel`]); [`SelfTerm::eval`] reads the panel off the bits of a/R
+//! and costs two interleaved Horner chains, without a logarithm or a division.
 
-use crate::kernel::{PiecewisePoly, Remainder, smooth_part};
+use crate::kernel::{GradedPoly, Remainder, smooth_part};
 use crate::modes::{ModeFractions, gauss_legendre};
 use grainpress_core::Real;
 use std::f64::consts::{FRAC_PI_4, LN_2, PI};
@@ -26,10 +28,11 @@ pub const A_OVER_R_MAX: Real = 0.6;
 
 /// Gauss points in phi over the cap.
 const CAP_POINTS: usize = 24;
-/// Panels of the table in ln(a/R).
-const TABLE_PANELS: usize = 12;
 /// Coefficients per panel (degree + 1).
-const TABLE_COEFFS: usize = 10;
+const TABLE_COEFFS: usize = 9;
+/// The top of the panel that holds [`A_OVER_R_MAX`] (the binade [1/2, 1) in 8 panels): the
+/// panels above it are never read, and are built on the value there.
+const TABLE_TOP: Real = 0.625;
 
 /// Value of the self term at one contact radius.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -47,8 +50,8 @@ pub struct SelfValue {
 #[derive(Clone, Debug)]
 pub struct SelfTerm {
     nu: Real,
-    /// s against ln(a/R).
-    table: PiecewisePoly<TABLE_COEFFS>,
+    /// s against a/R.
+    table: GradedPoly<TABLE_COEFFS>,
     at_min: SelfValue,
     at_max: SelfValue,
     cap: CapIntegral,
@@ -61,17 +64,17 @@ impl SelfTerm {
     /// If `nu` is outside (-1, 0.5].
     pub fn new(nu: Real) -> Self {
         let cap = CapIntegral::new(nu);
-        let table =
-            PiecewisePoly::interpolate(A_OVER_R_MIN.ln(), A_OVER_R_MAX.ln(), TABLE_PANELS, |v| {
-                cap.self_term(v.exp())
-            });
-        let clamp = |v: Real| SelfValue {
-            s: table.eval(v).0,
+        let top = cap.self_term(TABLE_TOP);
+        let table = GradedPoly::interpolate(A_OVER_R_MIN, |a| {
+            if a < TABLE_TOP { cap.self_term(a) } else { top }
+        });
+        let clamp = |a: Real| SelfValue {
+            s: table.value(a),
             ds_da: 0.0,
             clamped: true,
         };
-        let at_min = clamp(A_OVER_R_MIN.ln());
-        let at_max = clamp(A_OVER_R_MAX.ln());
+        let at_min = clamp(A_OVER_R_MIN);
+        let at_max = clamp(A_OVER_R_MAX);
         Self {
             nu,
             table,
@@ -98,10 +101,10 @@ impl SelfTerm {
         if a_over_r > A_OVER_R_MAX {
             return self.at_max;
         }
-        let (s, ds_dv) = self.table.eval(a_over_r.ln());
+        let (s, ds_da) = self.table.eval(a_over_r);
         SelfValue {
             s,
-            ds_da: ds_dv / a_over_r,
+            ds_da,
             clamped: false,
         }
     }
