@@ -91,7 +91,7 @@ impl SelfTerm {
 
     /// s and ds/d(a/R) at the contact radius `a_over_r` = a/R (R the radius of this particle).
     /// Outside [[`A_OVER_R_MIN`], [`A_OVER_R_MAX`]] the value at the nearer bound with
-    /// `ds_da = 0`, `clamped = true`. NaN gives NaN. Accuracy: 3e-12 against the direct cap
+    /// `ds_da = 0`, `clamped = true`. NaN gives NaN. Accuracy: 3e-14 against the direct cap
     /// integral ([`SelfTerm::eval_exact`], itself converged to ~1e-10).
     #[inline]
     pub fn eval(&self, a_over_r: Real) -> SelfValue {
