@@ -152,6 +152,15 @@ impl<const N: usize> GradedPoly<N> {
         (&self.coef[index], 2.0 * t - 1.0, 2.0 * PANELS * inv_width)
     }
 
+    /// The top end of the panel that holds s (0 < s < 1): a table read only up to s needs
+    /// the function up to there.
+    pub(crate) fn panel_end(s: Real) -> Real {
+        const PANELS: Real = (1u64 << LOG2_PANELS_PER_BINADE) as Real;
+        let start = Real::powi(2.0, exponent(s));
+        let width = start / PANELS;
+        start + width * (((s - start) / width).floor() + 1.0)
+    }
+
     /// The value at s in [2^e_min, 1].
     #[inline]
     pub(crate) fn value(&self, s: Real) -> Real {
@@ -425,6 +434,13 @@ mod tests {
     /// A pole and a logarithm at 0, interpolated on the graded panels, to round-off in every
     /// binade: at the binades' and the panels' ends (where the bits of s change panel), in
     /// between, and at s = 1, with the derivative.
+    #[test]
+    fn a_panel_ends_where_the_next_begins() {
+        assert_eq!(GradedPoly::<9>::panel_end(0.6), 0.625);
+        assert_eq!(GradedPoly::<9>::panel_end(0.5), 0.5625);
+        assert_eq!(GradedPoly::<9>::panel_end(0.01), 0.0107421875);
+    }
+
     #[test]
     fn graded_panels_resolve_a_pole_and_a_logarithm_in_every_binade() {
         let f = |s: Real| 1.0 / s - 3.0 * s.ln() + s * s;

@@ -30,9 +30,6 @@ pub const A_OVER_R_MAX: Real = 0.6;
 const CAP_POINTS: usize = 24;
 /// Coefficients per panel (degree + 1).
 const TABLE_COEFFS: usize = 9;
-/// The top of the panel that holds [`A_OVER_R_MAX`] (the binade [1/2, 1) in 8 panels): the
-/// panels above it are never read, and are built on the value there.
-const TABLE_TOP: Real = 0.625;
 
 /// Value of the self term at one contact radius.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -64,9 +61,12 @@ impl SelfTerm {
     /// If `nu` is outside (-1, 0.5].
     pub fn new(nu: Real) -> Self {
         let cap = CapIntegral::new(nu);
-        let top = cap.self_term(TABLE_TOP);
+        // The panels above the one that holds A_OVER_R_MAX are never read: built on the
+        // value at that panel's top.
+        let top = GradedPoly::<TABLE_COEFFS>::panel_end(A_OVER_R_MAX);
+        let at_top = cap.self_term(top);
         let table = GradedPoly::interpolate(A_OVER_R_MIN, |a| {
-            if a < TABLE_TOP { cap.self_term(a) } else { top }
+            if a < top { cap.self_term(a) } else { at_top }
         });
         let clamp = |a: Real| SelfValue {
             s: table.value(a),
