@@ -16,9 +16,9 @@
 //! GMRES's). With `solve SECONDS`, it then solves the nonlocal equilibrium at the walls of
 //! the checkpoint as a load step does (FIRE with following gammas, then the coupled Newton
 //! with `solver.linear = "auto"`), for at most that long, and prints its report. With
-//! `residual`, it only times 15 evaluations of the residual alone (what relaxation's checks
-//! and Newton's line search take) and prints their median and fastest. Set
-//! `RAYON_NUM_THREADS=1` to measure one core.
+//! `residual`, it only times 15 evaluations of the residual alone (what Newton's line search
+//! takes) and 15 of relaxation's check (the residual with the gamma weights), and prints
+//! their medians and fastest. Set `RAYON_NUM_THREADS=1` to measure one core.
 
 #![allow(clippy::print_stdout)] // printing the measurements is this example's job
 
@@ -107,26 +107,41 @@ fn main() -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The residual alone, evaluated 15 times: median and fastest.
+/// The residual alone and relaxation's check, each evaluated 15 times: medians and
+/// fastest.
 fn time_residual(system: &System) -> anyhow::Result<()> {
     let mut problem = system.problem();
     let u = system.unknowns();
     let mut r = vec![0.0; u.len()];
+    let (median, fastest) = median_and_fastest(|| {
+        std::hint::black_box(problem.evaluate(&u, &mut r, None).error);
+    });
+    println!(
+        "{} unknowns: residual {median:.1} ms median, {fastest:.1} ms fastest",
+        u.len()
+    );
+    let mut weights = grainpress_model::nonlocal::GammaWeights::default();
+    let (median, fastest) = median_and_fastest(|| {
+        std::hint::black_box(system.check(&mut weights));
+    });
+    println!(
+        "relaxation's check (the residual with the gamma weights): {median:.1} ms median, \
+         {fastest:.1} ms fastest"
+    );
+    Ok(())
+}
+
+/// Median and fastest of 15 runs of `f`, in milliseconds.
+fn median_and_fastest(mut f: impl FnMut()) -> (f64, f64) {
     let mut times: Vec<f64> = (0..15)
         .map(|_| {
             let t = Instant::now();
-            std::hint::black_box(problem.evaluate(&u, &mut r, None).error);
-            t.elapsed().as_secs_f64()
+            f();
+            1e3 * t.elapsed().as_secs_f64()
         })
         .collect();
     times.sort_by(f64::total_cmp);
-    println!(
-        "{} unknowns: residual {:.1} ms median, {:.1} ms fastest",
-        u.len(),
-        1e3 * times[7],
-        1e3 * times[0]
-    );
-    Ok(())
+    (times[7], times[0])
 }
 
 /// One coupled solve of the system's Newton step by GMRES and, with `with_lu`, by LU.

@@ -733,6 +733,18 @@ impl System {
         EquilibriumProblem::new(self, false)
     }
 
+    /// What one of relaxation's convergence checks evaluates at the current state: the
+    /// residual alone with, for a per-particle law, the gamma weights (into `weights`).
+    /// Returns the error measure (in tolerances). For benchmarks of a check's cost.
+    pub fn check(&self, weights: &mut GammaWeights) -> Real {
+        let u = self.positions(false);
+        let mut r = vec![0.0; u.len()];
+        EquilibriumProblem::new(self, false)
+            .measure_with(&u, &mut r, weights)
+            .0
+            .error
+    }
+
     /// Current positions flattened as the problem's unknowns.
     pub fn unknowns(&self) -> Vec<Real> {
         self.positions(false)
