@@ -388,3 +388,26 @@ fn restored_gammas_follow_their_contacts_in_any_order() {
     assert_eq!(restored(kept.clone()), want);
     assert_eq!(restored(kept.into_iter().rev().collect()), want);
 }
+
+/// Relaxation's check (`System::check`: the residual with the gamma weights, what a
+/// benchmark times) measures what Newton's residual measures, under either law, and takes
+/// the weights only for a per-particle law.
+#[test]
+fn a_check_measures_what_the_residual_measures() {
+    for law in [
+        Box::new(Nonlocal::new(NonlocalForm::SelfTerm, 1.0)) as Box<dyn ContactLaw>,
+        Box::new(Nonlocal::new(NonlocalForm::Paper, 1.0)),
+        Box::new(Hertz),
+    ] {
+        let per_particle = law.nonlocal().is_some();
+        let sys = cluster(law, 3.5 * R);
+        let u = sys.unknowns();
+        let mut r = vec![0.0; u.len()];
+        let residual = sys.problem().evaluate(&u, &mut r, None).error;
+        let mut weights = grainpress_model::nonlocal::GammaWeights::default();
+        let check = sys.check(&mut weights);
+        assert!(residual > 1.0, "the cluster is not in balance: {residual}");
+        assert_eq!(check.to_bits(), residual.to_bits());
+        assert_eq!(weights.is_empty(), !per_particle);
+    }
+}
