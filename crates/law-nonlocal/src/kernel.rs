@@ -431,9 +431,8 @@ pub(crate) fn smooth_part(
 mod tests {
     use super::*;
 
-    /// A pole and a logarithm at 0, interpolated on the graded panels, to round-off in every
-    /// binade: at the binades' and the panels' ends (where the bits of s change panel), in
-    /// between, and at s = 1, with the derivative.
+    /// The top end of a panel, which the self term's table is built up to, is where the
+    /// next panel of its binade begins (8 panels per binade).
     #[test]
     fn a_panel_ends_where_the_next_begins() {
         assert_eq!(GradedPoly::<9>::panel_end(0.6), 0.625);
@@ -441,6 +440,9 @@ mod tests {
         assert_eq!(GradedPoly::<9>::panel_end(0.01), 0.0107421875);
     }
 
+    /// A pole and a logarithm at 0, interpolated on the graded panels, to round-off in every
+    /// binade: at the binades' and the panels' ends (where the bits of s change panel), in
+    /// between, and at s = 1, with the derivative.
     #[test]
     fn graded_panels_resolve_a_pole_and_a_logarithm_in_every_binade() {
         let f = |s: Real| 1.0 / s - 3.0 * s.ln() + s * s;
