@@ -37,6 +37,8 @@ const HIGH_LEVELS: usize = 40;
 /// Panels of the table of k(s) in each binade [2^e, 2^(e+1)) of s, as a power of two: the
 /// panel is then read off the leading bits of s's mantissa.
 const LOG2_PANELS_PER_BINADE: u32 = 3;
+/// Panels per binade, as a number (2^[`LOG2_PANELS_PER_BINADE`]).
+const PANELS: Real = (1u64 << LOG2_PANELS_PER_BINADE) as Real;
 /// Coefficients per panel (degree + 1).
 const TABLE_COEFFS: usize = 9;
 
@@ -132,7 +134,6 @@ impl<const N: usize> GradedPoly<N> {
     /// the last panel; NaN gives a NaN coordinate.
     #[inline]
     fn locate(&self, s: Real) -> (&[Real; N], Real, Real) {
-        const PANELS: Real = (1u64 << LOG2_PANELS_PER_BINADE) as Real;
         let e = exponent(s);
         if e >= 0 {
             // s = 1 (or NaN): the last panel, whose width is 2^-1 / PANELS.
@@ -155,7 +156,6 @@ impl<const N: usize> GradedPoly<N> {
     /// The top end of the panel that holds s (0 < s < 1): a table read only up to s needs
     /// the function up to there.
     pub(crate) fn panel_end(s: Real) -> Real {
-        const PANELS: Real = (1u64 << LOG2_PANELS_PER_BINADE) as Real;
         let start = Real::powi(2.0, exponent(s));
         let width = start / PANELS;
         start + width * (((s - start) / width).floor() + 1.0)
