@@ -560,10 +560,7 @@ impl Pairs<'_> {
         let d = self.centers[i] - self.centers[j];
         let dist2 = d.norm_squared();
         let s = shift_of(self.shift, ci);
-        // A bound a little above the closing distance, so that the exact test below, the
-        // same arithmetic as the contact record's, decides every contact it lets through.
-        let bound = (reach + s).max(0.0) * (1.0 + 1e-12);
-        if dist2 > bound * bound {
+        if dist2 > closing_bound(reach, s) {
             return None;
         }
         let dist = dist2.sqrt();
@@ -593,8 +590,23 @@ impl Pairs<'_> {
         stiffness: &mut [Real],
         mut contact_force: Option<&mut [Real]>,
     ) -> (Real, usize) {
-        let (mut force_sum, mut closed) = (0.0, 0);
         let form = self.form();
+        if form.is_some() && self.list.n_pairs >= BLOCKS_FROM {
+            let all = Sums {
+                base: 0,
+                split: force.len(),
+                force,
+                stiffness,
+                spill_force: &mut [],
+                spill_stiffness: &mut [],
+                contact_force,
+            };
+            return self.sum_half(0..self.list.n_pairs, all);
+        }
+        // A short list, in a loop kept to what it needs: a branch it adds costs the
+        // processor's prediction of the candidates' distances (the halves' loop, which tells
+        // the spill apart, measured 10-40 % slower on 5,040 and 10,260 candidates).
+        let (mut force_sum, mut closed) = (0.0, 0);
         for ci in 0..self.list.n_pairs {
             let Some((i, j, f, nf)) = self.closed(ci, form) else {
                 continue;
@@ -612,30 +624,205 @@ impl Pairs<'_> {
         (force_sum, closed)
     }
 
-    /// [`Pairs::sum`] of the candidates `range` (one half) into `out`.
+    /// [`Pairs::sum`] of the candidates `range` (one half, or all) into `out`. A law of
+    /// Hertz's form on a list of [`BLOCKS_FROM`] candidates or more goes by blocks
+    /// ([`Pairs::sum_blocks`]), on the widest vector instructions the processor has; a
+    /// shorter list, or another law, one candidate at a time.
     fn sum_half(&self, range: std::ops::Range<usize>, mut out: Sums<'_>) -> (Real, usize) {
-        let (mut force_sum, mut closed) = (0.0, 0);
-        let (form, first) = (self.form(), range.start);
-        for ci in range {
-            let Some((i, j, f, nf)) = self.closed(ci, form) else {
-                continue;
-            };
-            if let Some(p) = out.contact_force.as_deref_mut() {
-                p[ci - first] = nf.force;
-            }
-            force_sum += nf.force;
-            closed += 1;
-            out.force[i - out.base] += f;
-            out.stiffness[i - out.base] += nf.stiffness;
-            if j < out.split {
-                out.force[j - out.base] -= f;
-                out.stiffness[j - out.base] += nf.stiffness;
-            } else {
-                out.spill_force[j - out.split] -= f;
-                out.spill_stiffness[j - out.split] += nf.stiffness;
+        let mut total = Total {
+            force_sum: 0.0,
+            closed: 0,
+            first: range.start,
+        };
+        match self.form() {
+            Some(form) if self.list.n_pairs >= BLOCKS_FROM => pulp::Arch::new().dispatch(
+                #[inline(always)]
+                || self.sum_blocks(range, form, &mut out, &mut total),
+            ),
+            form => {
+                for ci in range {
+                    if let Some((i, j, f, nf)) = self.closed(ci, form) {
+                        out.add(&mut total, ci, i, j, f, nf);
+                    }
+                }
             }
         }
-        (force_sum, closed)
+        (total.force_sum, total.closed)
+    }
+
+    /// The candidates `range` of a law of Hertz's form (coefficients `form`), [`BLOCK`] at
+    /// a time: the candidates near enough to be closed are kept ([`Pairs::keep_near`]),
+    /// their forces computed in one loop without branches ([`Block::evaluate`]: its square
+    /// roots and divisions are what a candidate costs, and in a loop over arrays they take
+    /// two or four contacts per instruction), and only then the closed ones' forces added
+    /// to their particles. Each contact's arithmetic and the order of the sums are those of
+    /// one candidate at a time, so the results are the same bits on every processor.
+    #[inline(always)]
+    fn sum_blocks(
+        &self,
+        range: std::ops::Range<usize>,
+        form: &[Real],
+        out: &mut Sums<'_>,
+        total: &mut Total,
+    ) {
+        let mut block = Block::default();
+        let mut at = range.start;
+        while at < range.end {
+            let end = (at + BLOCK).min(range.end);
+            self.keep_near(at..end, form, &mut block);
+            block.evaluate();
+            for k in 0..block.len {
+                let (h, dist) = (block.h[k], block.dist[k]);
+                if h <= 0.0 || dist == 0.0 {
+                    continue;
+                }
+                let ci = block.ci[k];
+                let (i, j, _) = self.list.reach[ci];
+                let (i, j) = (i as usize, j as usize);
+                let d = self.centers[i] - self.centers[j];
+                let nf = NormalForce {
+                    force: block.force[k],
+                    stiffness: block.stiffness[k],
+                };
+                out.add(total, ci, i, j, d * block.per_metre[k], nf);
+            }
+            at = end;
+        }
+    }
+
+    /// Fills `block` with the candidates of `range` (at most [`BLOCK`]) whose squared
+    /// distance is within [`closing_bound`], and what their forces are computed from.
+    /// Every candidate is written and only the kept ones advance the count: a branch here
+    /// would be mispredicted about as often as not.
+    #[inline(always)]
+    #[expect(
+        clippy::neg_cmp_op_on_partial_ord,
+        reason = "a NaN distance is kept, as the test one candidate at a time keeps it"
+    )]
+    fn keep_near(&self, range: std::ops::Range<usize>, form: &[Real], block: &mut Block) {
+        let mut n = 0;
+        for ci in range {
+            let (i, j, reach) = self.list.reach[ci];
+            let d = self.centers[i as usize] - self.centers[j as usize];
+            let dist2 = d.norm_squared();
+            let s = shift_of(self.shift, ci);
+            block.ci[n] = ci;
+            block.dist2[n] = dist2;
+            block.reach[n] = reach;
+            block.shift[n] = s;
+            block.coefficient[n] = form[ci];
+            n += usize::from(!(dist2 > closing_bound(reach, s)));
+        }
+        block.len = n;
+    }
+}
+
+/// The square of a distance a little above the closing distance `reach + s`, so that the
+/// exact test after it (`h <= 0`, the same arithmetic as the contact record's) decides every
+/// contact it lets through.
+#[inline(always)]
+fn closing_bound(reach: Real, s: Real) -> Real {
+    let bound = (reach + s).max(0.0) * (1.0 + 1e-12);
+    bound * bound
+}
+
+/// Candidates the relaxation's force loop takes at a time ([`Pairs::sum_blocks`]); 32 and 256
+/// measured the same.
+const BLOCK: usize = 64;
+
+/// The list length from which a law of Hertz's form is summed by blocks. One candidate at a
+/// time, the branch on each candidate's distance is predicted well on a short list, whose
+/// pattern of open and closed pairs the processor learns from one pass to the next, and
+/// badly on a long one; by blocks it costs the same per candidate at any length. Measured
+/// (the force loop alone, jittered face-centred beds, half the candidates closed, one
+/// thread, ns per candidate one at a time against by blocks): 7.5 against 9.1 on 5,040
+/// candidates, 8.0 against 9.0 on 10,260, 10.3 against 9.1 on 15,906, 14.0 against 9.2 on
+/// 28,220 and 15.1 against 9.3 on 228,930.
+const BLOCKS_FROM: usize = 12_000;
+
+/// The candidates of one block near enough to be closed: what their forces are computed
+/// from and, after [`Block::evaluate`], their distances, overlaps and forces, in separate
+/// arrays so that the evaluation is a loop over arrays.
+struct Block {
+    len: usize,
+    ci: [usize; BLOCK],
+    dist2: [Real; BLOCK],
+    reach: [Real; BLOCK],
+    /// The shift of the overlap (the nonlocal gammas; zero for Hertz).
+    shift: [Real; BLOCK],
+    /// The Hertz coefficient.
+    coefficient: [Real; BLOCK],
+    dist: [Real; BLOCK],
+    h: [Real; BLOCK],
+    force: [Real; BLOCK],
+    stiffness: [Real; BLOCK],
+    /// The force over the distance: the force vector is the centres' difference times it.
+    per_metre: [Real; BLOCK],
+}
+
+impl Default for Block {
+    fn default() -> Self {
+        Block {
+            len: 0,
+            ci: [0; BLOCK],
+            dist2: [0.0; BLOCK],
+            reach: [0.0; BLOCK],
+            shift: [0.0; BLOCK],
+            coefficient: [0.0; BLOCK],
+            dist: [0.0; BLOCK],
+            h: [0.0; BLOCK],
+            force: [0.0; BLOCK],
+            stiffness: [0.0; BLOCK],
+            per_metre: [0.0; BLOCK],
+        }
+    }
+}
+
+impl Block {
+    /// Distance, overlap, force and stiffness ([`hertz_form_force`]) of every kept
+    /// candidate, and its force over the distance. No branch: a candidate that turns out
+    /// open (h <= 0) gets a zero force, one at zero distance a value never read.
+    #[inline(always)]
+    fn evaluate(&mut self) {
+        for k in 0..self.len {
+            let dist = self.dist2[k].sqrt();
+            let h = self.reach[k] - dist + self.shift[k];
+            let nf = hertz_form_force(self.coefficient[k], h);
+            self.dist[k] = dist;
+            self.h[k] = h;
+            self.force[k] = nf.force;
+            self.stiffness[k] = nf.stiffness;
+            self.per_metre[k] = nf.force / dist;
+        }
+    }
+}
+
+/// What a pass over candidates sums besides the particles' forces: the closed contacts'
+/// normal forces and their count; and the range's first candidate.
+struct Total {
+    force_sum: Real,
+    closed: usize,
+    first: usize,
+}
+
+impl Sums<'_> {
+    /// Adds closed candidate `ci`'s force `f` on `i` (and `-f` on `j`) and its normal force.
+    #[inline(always)]
+    fn add(&mut self, total: &mut Total, ci: usize, i: usize, j: usize, f: Vec3, nf: NormalForce) {
+        if let Some(p) = self.contact_force.as_deref_mut() {
+            p[ci - total.first] = nf.force;
+        }
+        total.force_sum += nf.force;
+        total.closed += 1;
+        self.force[i - self.base] += f;
+        self.stiffness[i - self.base] += nf.stiffness;
+        if j < self.split {
+            self.force[j - self.base] -= f;
+            self.stiffness[j - self.base] += nf.stiffness;
+        } else {
+            self.spill_force[j - self.split] -= f;
+            self.spill_stiffness[j - self.split] += nf.stiffness;
+        }
     }
 }
 
@@ -872,6 +1059,54 @@ mod tests {
         }
         // The round-off does show in the spill, so the comparison there is not vacuous.
         assert!(rounded > 0);
+    }
+
+    #[test]
+    fn by_blocks_the_force_loop_gives_the_bits_of_one_candidate_at_a_time() {
+        // Long lists, summed by blocks under the Hertz form, against the same lists without
+        // it, summed one candidate at a time through the contact records: in one pass and in
+        // halves, every block full but the last, about as many candidates open as closed
+        // (each overlap raised or lowered by its own shift, so that no run of blocks is all
+        // of one kind), and without shifts.
+        for (cells, halves) in [([6, 6, 21], false), ([9, 9, 16], true)] {
+            let scene = lattice_bed(cells);
+            let plain = ContactList::build(&scene, &mut NeighbourSearch::new(), 0.15 * 1.25e-4);
+            assert!(plain.n_pairs >= BLOCKS_FROM && !plain.n_pairs.is_multiple_of(BLOCK));
+            assert_eq!(plain.halves.is_some(), halves);
+            let mut formed = plain.clone();
+            formed.take_hertz_form(&Hertz);
+            let n = scene.len();
+            let mixed: Vec<Real> = (0..plain.len())
+                .map(|c| 2e-6 * ((c * 7919 % 13) as Real - 6.0) / 6.0)
+                .collect();
+            for shift in [mixed, vec![]] {
+                let eval = |list: &ContactList| {
+                    let (mut f, mut k, mut p) =
+                        (vec![Vec3::zeros(); n], vec![0.0; n], vec![0.0; list.len()]);
+                    let sums = forces(
+                        &scene,
+                        &Hertz,
+                        list,
+                        &shift,
+                        &scene.centers,
+                        &mut f,
+                        &mut k,
+                        Some(&mut p),
+                    );
+                    (f, k, p, sums)
+                };
+                let by_blocks = eval(&formed);
+                assert_eq!(by_blocks, eval(&plain));
+                let closed = by_blocks.3.1;
+                if !shift.is_empty() {
+                    let open = plain.len() - closed;
+                    assert!(
+                        open > plain.len() / 5 && closed > plain.len() / 5,
+                        "{open} open"
+                    );
+                }
+            }
+        }
     }
 
     #[test]
