@@ -955,6 +955,28 @@ mod tests {
         f
     }
 
+    /// What [`forces`] gives for `list` under Hertz at the scene's centres: the forces, the
+    /// stiffnesses, each candidate's normal force, and the closed ones' summed force and count.
+    fn all_forces(
+        scene: &Scene,
+        list: &ContactList,
+        shift: &[Real],
+    ) -> (Vec<Vec3>, Vec<Real>, Vec<Real>, (Real, usize)) {
+        let n = scene.len();
+        let (mut f, mut k, mut p) = (vec![Vec3::zeros(); n], vec![0.0; n], vec![0.0; list.len()]);
+        let sums = forces(
+            scene,
+            &Hertz,
+            list,
+            shift,
+            &scene.centers,
+            &mut f,
+            &mut k,
+            Some(&mut p),
+        );
+        (f, k, p, sums)
+    }
+
     /// A jittered face-centred cubic bed on a floor, every sphere touching or near its
     /// twelve neighbours: a list long enough to be split.
     fn lattice_bed(cells: [usize; 3]) -> Scene {
@@ -1010,23 +1032,7 @@ mod tests {
         assert!(halves.spill_end > halves.particle, "{halves:?}");
         let mut whole = list.clone();
         whole.halves = None;
-        let n = scene.len();
-        // Forces, stiffnesses, each candidate's force, their sum and count.
-        let eval = |list: &ContactList| {
-            let (mut f, mut k, mut p) =
-                (vec![Vec3::zeros(); n], vec![0.0; n], vec![0.0; list.len()]);
-            let sums = forces(
-                &scene,
-                &Hertz,
-                list,
-                &[],
-                &scene.centers,
-                &mut f,
-                &mut k,
-                Some(&mut p),
-            );
-            (f, k, p, sums)
-        };
+        let eval = |list: &ContactList| all_forces(&scene, list, &[]);
         let one_thread = rayon::ThreadPoolBuilder::new()
             .num_threads(1)
             .build()
@@ -1048,7 +1054,7 @@ mod tests {
         assert!((split.3.0 - force_sum).abs() <= 1e-12 * force_sum);
         let spilled = halves.particle..halves.spill_end;
         let mut rounded = 0;
-        for q in 0..n {
+        for q in 0..scene.len() {
             if spilled.contains(&q) {
                 assert!((split.0[q] - f[q]).norm() <= 1e-12 * f[q].norm().max(k[q] * 1e-9));
                 assert!((split.1[q] - k[q]).abs() <= 1e-12 * k[q]);
@@ -1075,28 +1081,12 @@ mod tests {
             assert_eq!(plain.halves.is_some(), halves);
             let mut formed = plain.clone();
             formed.take_hertz_form(&Hertz);
-            let n = scene.len();
             let mixed: Vec<Real> = (0..plain.len())
                 .map(|c| 2e-6 * ((c * 7919 % 13) as Real - 6.0) / 6.0)
                 .collect();
             for shift in [mixed, vec![]] {
-                let eval = |list: &ContactList| {
-                    let (mut f, mut k, mut p) =
-                        (vec![Vec3::zeros(); n], vec![0.0; n], vec![0.0; list.len()]);
-                    let sums = forces(
-                        &scene,
-                        &Hertz,
-                        list,
-                        &shift,
-                        &scene.centers,
-                        &mut f,
-                        &mut k,
-                        Some(&mut p),
-                    );
-                    (f, k, p, sums)
-                };
-                let by_blocks = eval(&formed);
-                assert_eq!(by_blocks, eval(&plain));
+                let by_blocks = all_forces(&scene, &formed, &shift);
+                assert_eq!(by_blocks, all_forces(&scene, &plain, &shift));
                 let closed = by_blocks.3.1;
                 if !shift.is_empty() {
                     let open = plain.len() - closed;
