@@ -418,10 +418,14 @@ impl Fire {
     }
 }
 
-/// Net contact force on each particle and the sum of the normal stiffnesses of its contacts;
-/// returns the summed normal force of the closed contacts and their count.
+/// Relaxation's force pass, the work of one FIRE iteration: the net contact force on each
+/// particle of `scene` at `centers` under `law`, overlaps raised by `shift` (one per candidate
+/// of `list`, or none), into `force`; the summed normal stiffness of its contacts into
+/// `stiffness`; and, if asked, each candidate's normal force into `contact_force`. Returns
+/// the summed normal force of the closed contacts and their count. Public for the benchmark
+/// of the force loop (`cargo bench -p grainpress-model`).
 #[allow(clippy::too_many_arguments)]
-fn forces(
+pub fn forces(
     scene: &Scene,
     law: &dyn ContactLaw,
     list: &ContactList,
