@@ -146,6 +146,12 @@ fn bad_values_name_the_file_the_field_and_the_value() {
         ),
         (
             "[law.hertz]",
+            "[law.nonlocal]\n[solver.relax]\nnewton_far = false",
+            "solver.relax.newton_far",
+            "false",
+        ),
+        (
+            "[law.hertz]",
             "[law.hertz]\n[solver.cg]\ntolerance = -1e-6",
             "solver.cg.tolerance",
             "-0.000001",

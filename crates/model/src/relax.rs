@@ -52,6 +52,16 @@ pub struct RelaxConfig {
     /// first solves the positions with the gammas held (above it) or the coupled equations
     /// at once (below).
     pub restart_ratio: Real,
+    /// Whether Newton follows a relaxation that spent its iterations with the bed still far
+    /// from balance (its largest imbalance above `restart_ratio` of the mean contact force).
+    /// True, the default, always hands an unconverged bed to Newton. False ends such a solve
+    /// unconverged in the state FIRE left, without a Newton iteration, and gives Newton its
+    /// iterations only for a bed left nearer balance, where they converge in a few: on the
+    /// 40,000-sphere beds past the jamming onset each Newton iteration from far off takes
+    /// 7-15 s and almost nothing off the error (docs/results/reference-study.md, "The
+    /// budget to FIRE"). Pairwise laws only: a per-particle law's solve starts there with
+    /// Newton on the positions at held gammas, part of how it moves on.
+    pub newton_far: bool,
 }
 
 impl Default for RelaxConfig {
@@ -62,6 +72,7 @@ impl Default for RelaxConfig {
             min_reduction: 1.0,
             handover: 0.0,
             restart_ratio: 1e-3,
+            newton_far: true,
         }
     }
 }

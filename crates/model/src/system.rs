@@ -446,6 +446,28 @@ impl System {
         let mut stagnations = 0;
         let mut frozen_solves = 0;
         loop {
+            // A pairwise law's bed that relaxation left far from balance, with Newton kept
+            // for beds nearer it (`newton_far` false): the solve ends here, unconverged.
+            if self.nonlocal.is_none() && self.relaxes() && !self.config.relax.newton_far {
+                let now = self.measure_now();
+                if now.error > 1.0 && now.ratio > self.config.relax.restart_ratio {
+                    tracing::debug!(
+                        error = now.error,
+                        ratio = now.ratio,
+                        "relaxation left the bed far from balance: no Newton iteration"
+                    );
+                    return SolveReport {
+                        outcome: Outcome::before_iterating(
+                            Status::MaxIterations,
+                            now.error,
+                            now.norm,
+                        ),
+                        iterations,
+                        rebuilds: all_rebuilds,
+                        relax_iterations,
+                    };
+                }
+            }
             // A per-particle law that relaxation left far from balance (at the jamming
             // onset, the largest imbalance above `restart_ratio` of the mean contact force,
             // where relaxation itself would restart rather than hand over): Newton on the

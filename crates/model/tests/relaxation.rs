@@ -7,7 +7,7 @@ use grainpress_core::{Material, Real, Vec3};
 use grainpress_geom::Wall;
 use grainpress_law_hertz::Hertz;
 use grainpress_model::{RelaxConfig, Scene, SolveReport, System, SystemConfig};
-use grainpress_solver::{Backtracking, LinearSolvers, Newton, NewtonConfig};
+use grainpress_solver::{Backtracking, LinearSolvers, Newton, NewtonConfig, Status};
 
 const R: Real = 1.25e-4;
 const MAT: Material = Material {
@@ -169,8 +169,20 @@ fn a_loaded_block_is_relaxed_to_the_tolerance_without_newton() {
 }
 
 /// 27 spheres in a 3x3x3 block squeezed by six planes, each pushed off its place by a
-/// pseudo-random amount up to `jumble` radii.
+/// pseudo-random amount up to `jumble` radii, relaxed by at most `relax_iterations`.
 fn jumbled_block(jumble: Real, relax_iterations: usize) -> System {
+    jumbled_block_with(
+        jumble,
+        RelaxConfig {
+            max_iterations: relax_iterations,
+            window: relax_iterations,
+            ..Default::default()
+        },
+    )
+}
+
+/// [`jumbled_block`] with any relaxation settings.
+fn jumbled_block_with(jumble: Real, relax: RelaxConfig) -> System {
     let half = 3.0 * R - 0.05 * R;
     let mut centers = Vec::new();
     let mut k = 0.0;
@@ -184,27 +196,35 @@ fn jumbled_block(jumble: Real, relax_iterations: usize) -> System {
         }
     }
     let walls = box_walls(half);
-    let relax = RelaxConfig {
-        max_iterations: relax_iterations,
-        window: relax_iterations,
-        ..Default::default()
-    };
     system(centers, walls, relax)
+}
+
+fn newton(max_iterations: usize) -> Newton<Backtracking> {
+    Newton::new(
+        NewtonConfig {
+            max_iterations,
+            ..Default::default()
+        },
+        Backtracking::default(),
+    )
+}
+
+/// The largest force imbalance over the mean contact force.
+fn imbalance_ratio(sys: &System) -> Real {
+    let states = sys.contact_states();
+    let mean = states.iter().map(|c| c.force).sum::<Real>() / states.len() as Real;
+    let worst = sys
+        .imbalance()
+        .iter()
+        .map(|f| f.norm())
+        .fold(0.0, Real::max);
+    worst / mean
 }
 
 #[test]
 fn an_unconverged_solve_ends_in_its_state_of_least_error() {
     // Budgets far too small for these jumbled blocks: FIRE, then a few Newton iterations
     // from far off balance, which may raise the largest imbalance while lowering the energy.
-    let newton = |max_iterations| {
-        Newton::new(
-            NewtonConfig {
-                max_iterations,
-                ..Default::default()
-            },
-            Backtracking::default(),
-        )
-    };
     let mut went_back = 0;
     for jumble in [0.1, 0.2, 0.3, 0.4] {
         for fire in [20, 50, 100] {
@@ -226,4 +246,54 @@ fn an_unconverged_solve_ends_in_its_state_of_least_error() {
         }
     }
     assert!(went_back > 0, "no solve went back to an earlier state");
+}
+
+#[test]
+fn newton_can_be_kept_for_beds_left_near_balance() {
+    // With `newton_far` off, a block that FIRE's budget left far from balance (above
+    // `restart_ratio` of the mean contact force) ends unconverged in FIRE's state, without a
+    // Newton iteration; one left nearer balance gets Newton's iterations and converges.
+    let restart_ratio = RelaxConfig::default().restart_ratio;
+    let (mut far, mut near) = (0, 0);
+    for jumble in [0.1, 0.2, 0.3, 0.4] {
+        for fire in [20, 50, 100, 200, 400, 800, 1600, 3200] {
+            let relax = RelaxConfig {
+                max_iterations: fire,
+                window: fire,
+                newton_far: false,
+                ..Default::default()
+            };
+            let mut after_fire = jumbled_block_with(
+                jumble,
+                RelaxConfig {
+                    newton_far: true,
+                    ..relax
+                },
+            );
+            let fire_only = after_fire.solve(&newton(0), &mut LinearSolvers::default());
+            let ratio = imbalance_ratio(&after_fire);
+            // Clear of the boundary, where the two measures of the mean force may differ.
+            if fire_only.outcome.converged() || (0.5..2.0).contains(&(ratio / restart_ratio)) {
+                continue;
+            }
+            let mut sys = jumbled_block_with(jumble, relax);
+            let rep = sys.solve(&newton(20), &mut LinearSolvers::default());
+            let case = format!("jumble {jumble}, FIRE {fire}, ratio {ratio:e}: {rep:?}");
+            if ratio > restart_ratio {
+                assert_eq!(rep.iterations, 0, "{case}");
+                assert_eq!(rep.outcome.status, Status::MaxIterations, "{case}");
+                assert_eq!(
+                    rep.outcome.final_error(),
+                    fire_only.outcome.final_error(),
+                    "{case}"
+                );
+                assert_eq!(sys.scene.centers, after_fire.scene.centers, "{case}");
+                far += 1;
+            } else {
+                assert!(rep.iterations > 0 && rep.outcome.converged(), "{case}");
+                near += 1;
+            }
+        }
+    }
+    assert!(far > 0 && near > 0, "far {far}, near {near}");
 }
