@@ -59,8 +59,10 @@ pub struct RelaxConfig {
     /// iterations only for a bed left nearer balance, where they converge in a few: on the
     /// 40,000-sphere beds past the jamming onset each Newton iteration from far off takes
     /// 7-15 s and almost nothing off the error (docs/results/reference-study.md, "The
-    /// budget to FIRE"). Pairwise laws only: a per-particle law's solve starts there with
-    /// Newton on the positions at held gammas, part of how it moves on.
+    /// budget to FIRE" and "Newton only near balance"). Not the default because in a strict
+    /// run Newton from far off is what finishes a stalled onset step (the default scene
+    /// stops at step 57 without it). Pairwise laws only: a per-particle law's solve starts
+    /// there with Newton on the positions at held gammas, part of how it moves on.
     pub newton_far: bool,
 }
 
