@@ -451,10 +451,13 @@ impl System {
             if self.nonlocal.is_none() && self.relaxes() && !self.config.relax.newton_far {
                 let now = self.measure_now();
                 if now.error > 1.0 && now.ratio > self.config.relax.restart_ratio {
-                    tracing::debug!(
+                    // At the level of the run log: it says why a step with Newton iterations
+                    // to spend ends with none.
+                    tracing::info!(
                         error = now.error,
                         ratio = now.ratio,
-                        "relaxation left the bed far from balance: no Newton iteration"
+                        restart_ratio = self.config.relax.restart_ratio,
+                        "relaxation left the bed far from balance: no Newton iteration (solver.relax.newton_far = false)"
                     );
                     return SolveReport {
                         outcome: Outcome::before_iterating(
