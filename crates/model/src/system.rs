@@ -450,7 +450,7 @@ impl System {
             // for beds nearer it (`newton_far` false): the solve ends here, unconverged.
             if self.nonlocal.is_none() && self.relaxes() && !self.config.relax.newton_far {
                 let now = self.measure_now();
-                if now.error > 1.0 && now.ratio > self.config.relax.restart_ratio {
+                if self.far_from_balance(&now) {
                     // At the level of the run log: it says why a step with Newton iterations
                     // to spend ends with none.
                     tracing::info!(
@@ -480,10 +480,9 @@ impl System {
             // leaves the imbalance a little above the hand-over level (its last check moved
             // the gammas), and a held-gamma Newton from there wanders off along the
             // network's soft modes while the coupled one converges in a few iterations.
-            let frozen = self.nonlocal.is_some() && frozen_solves < MAX_FROZEN_SOLVES && {
-                let now = self.measure_now();
-                now.error > 1.0 && now.ratio > self.config.relax.restart_ratio
-            };
+            let frozen = self.nonlocal.is_some()
+                && frozen_solves < MAX_FROZEN_SOLVES
+                && self.far_from_balance(&self.measure_now());
             let mut u = self.positions(frozen);
             let mut outcome = {
                 let mut p = EquilibriumProblem::new(self, frozen);
@@ -629,6 +628,14 @@ impl System {
             mean,
             norm: r.iter().map(|x| x * x).sum::<Real>().sqrt(),
         }
+    }
+
+    /// Whether a state is unconverged with its largest imbalance above `restart_ratio` of the
+    /// mean contact force: where relaxation restarts rather than hands over, and Newton's
+    /// iterations are of little use (a pairwise law with `newton_far` off skips them, a
+    /// per-particle law first holds its gammas).
+    fn far_from_balance(&self, now: &Measured) -> bool {
+        now.error > 1.0 && now.ratio > self.config.relax.restart_ratio
     }
 
     /// True when solves start with FIRE relaxation (not disabled).
