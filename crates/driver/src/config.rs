@@ -339,13 +339,10 @@ impl RunConfig {
                 .map_err(|e| anyhow::anyhow!("{origin}: protocol.die.{e}"))?,
         }
         self.solver.validate().map_err(ctx)?;
-        if !self.solver.relax.newton_far
-            && let Ok(law) = self.law.build()
-            && law.nonlocal().is_some()
+        if let Ok(law) = self.law.build()
+            && let Some(why) = self.solver.system().conflict(&*law)
         {
-            bail!(
-                "{origin}: solver.relax.newton_far = false is invalid with this law: it applies to pairwise laws only (a per-particle law's solve far from balance starts with Newton at held gammas)"
-            );
+            bail!("{origin}: solver.{why}");
         }
         if self.output.distributions_every == 0 {
             bail!("{origin}: output.distributions_every = 0 is invalid: expected at least 1");

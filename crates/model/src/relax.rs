@@ -62,7 +62,8 @@ pub struct RelaxConfig {
     /// budget to FIRE" and "Newton only near balance"). Not the default because in a strict
     /// run Newton from far off is what finishes a stalled onset step (the default scene
     /// stops at step 57 without it). Pairwise laws only: a per-particle law's solve starts
-    /// there with Newton on the positions at held gammas, part of how it moves on.
+    /// there with Newton on the positions at held gammas, part of how it moves on, so a
+    /// system of such a law warns and ignores it (`SystemConfig::conflict`).
     pub newton_far: bool,
 }
 

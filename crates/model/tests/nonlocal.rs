@@ -9,7 +9,7 @@ use grainpress_core::{Material, Real, Vec3};
 use grainpress_geom::Wall;
 use grainpress_law_hertz::Hertz;
 use grainpress_law_nonlocal::Nonlocal;
-use grainpress_model::{Other, Scene, System, SystemConfig};
+use grainpress_model::{Other, RelaxConfig, Scene, System, SystemConfig};
 use grainpress_solver::{LinearSolvers, Newton, Problem};
 
 const R: Real = 1.25e-4;
@@ -172,6 +172,10 @@ fn tangents_match_central_differences_in_both_forms() {
 
 /// A 2x2x2 simple-cubic cell of mixed materials, jittered, squeezed by six planes.
 fn boxed(law: Box<dyn ContactLaw>) -> System {
+    wide_margin_system(boxed_scene(), law)
+}
+
+fn boxed_scene() -> Scene {
     let delta = 0.02 * R;
     let side = 4.0 * R;
     let walls = vec![
@@ -197,13 +201,46 @@ fn boxed(law: Box<dyn ContactLaw>) -> System {
             }
         }
     }
-    let scene = Scene {
+    Scene {
         centers,
         radii: vec![R; 8],
         materials,
         walls,
+    }
+}
+
+#[test]
+fn newton_far_is_a_pairwise_setting() {
+    // A per-particle law's solve far from balance starts with Newton at held gammas: its
+    // system warns, ignores `newton_far = false` and solves as without it.
+    let config = |newton_far| SystemConfig {
+        neighbour_margin: 0.5,
+        relax: RelaxConfig {
+            max_iterations: 10,
+            newton_far,
+            ..Default::default()
+        },
+        ..Default::default()
     };
-    wide_margin_system(scene, law)
+    let nonlocal = || Box::new(Nonlocal::new(NonlocalForm::SelfTerm, 1.0));
+    let why = config(false).conflict(&*nonlocal()).unwrap();
+    assert!(
+        why.starts_with("relax.newton_far = false is invalid"),
+        "{why}"
+    );
+    assert_eq!(config(true).conflict(&*nonlocal()), None);
+    assert_eq!(config(false).conflict(&Hertz), None);
+    let solve = |law: Box<dyn ContactLaw>, newton_far| {
+        let mut s = System::new(boxed_scene(), law, config(newton_far));
+        let rep = s.solve(&Newton::default(), &mut LinearSolvers::default());
+        (rep.outcome.converged(), rep.iterations, s.scene.centers)
+    };
+    // Ten FIRE iterations leave this cell far from balance: Hertz then skips Newton.
+    let (converged, newton, _) = solve(Box::new(Hertz), false);
+    assert!(!converged && newton == 0, "{converged} {newton}");
+    let kept = solve(nonlocal(), true);
+    assert!(kept.0 && kept.1 > 0, "{} {}", kept.0, kept.1);
+    assert_eq!(solve(nonlocal(), false), kept);
 }
 
 #[test]
