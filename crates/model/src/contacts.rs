@@ -106,12 +106,21 @@ impl ContactList {
         let walls = search.wall_pairs(&scene.centers, &scene.radii, &scene.walls, margin);
         let mut contacts = Vec::with_capacity(pairs.len() + walls.len());
         let mut reach = Vec::with_capacity(pairs.len());
+        // The pair constants' divisions and square root are taken once per kind of pair:
+        // a run of candidates between particles alike (every pair of a monodisperse bed of
+        // one material) copies the last one's.
+        let mut last: Option<(Particle, Particle, ContactPair)> = None;
         for [i, j] in pairs {
             reach.push((i, j, scene.radii[i as usize] + scene.radii[j as usize]));
-            let pair = ContactPair::new(
-                particle(scene, i as usize),
-                Counterpart::Particle(particle(scene, j as usize)),
-            );
+            let (a, b) = (particle(scene, i as usize), particle(scene, j as usize));
+            let pair = match last {
+                Some((la, lb, pair)) if la == a && lb == b => pair,
+                _ => {
+                    let pair = ContactPair::new(a, Counterpart::Particle(b));
+                    last = Some((a, b, pair));
+                    pair
+                }
+            };
             contacts.push(Contact {
                 i,
                 other: Other::Particle(j),

@@ -208,7 +208,7 @@ impl System {
             scene,
             law,
             config,
-            search: NeighbourSearch::new(),
+            search: NeighbourSearch::with_shell(),
             list: ContactList::default(),
             layout: std::cell::OnceCell::new(),
             nonlocal: None,
