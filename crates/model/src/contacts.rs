@@ -30,9 +30,16 @@ pub struct Contact {
 /// The candidate contacts of a scene and the positions they were found at.
 #[derive(Clone, Debug, Default)]
 pub struct ContactList {
-    /// Particle-particle candidates first (sorted by (i, j)), then particle-wall ones.
-    pub contacts: Vec<Contact>,
-    /// Number of particle-particle candidates at the front of `contacts`.
+    /// Particle-particle candidates first (sorted by (i, j)), then particle-wall ones
+    /// ([`ContactList::contacts`]): made from `reach`, `particles` and `walls` when first
+    /// asked for. FIRE's rebuilds, every 15 iterations or so on a jammed bed, do not ask:
+    /// its loops read `reach`, `hertz_form` and `walls` only.
+    records: std::sync::OnceLock<Vec<Contact>>,
+    /// The particles at `build`, from which the records are made.
+    particles: Vec<Particle>,
+    /// The particle-wall candidates, the tail of [`ContactList::contacts`].
+    walls: Vec<Contact>,
+    /// Number of particle-particle candidates at the front of [`ContactList::contacts`].
     pub n_pairs: usize,
     /// The particle-particle candidates again, compactly: (i, j, R_i + R_j). Loops that
     /// visit every candidate to find the few closed ones (relaxation's force evaluation)
@@ -92,6 +99,39 @@ impl Halves {
     }
 }
 
+/// The pair constants (and a law's Hertz form) of the last pair of particles asked for,
+/// reused while the pairs are alike: their divisions and square root are then taken once
+/// per kind of pair (every pair of a monodisperse bed of one material).
+#[derive(Default)]
+struct PairsAlike {
+    last: Option<(Particle, Particle, ContactPair)>,
+    form: Option<(Particle, Particle, Option<Real>)>,
+}
+
+impl PairsAlike {
+    fn pair(&mut self, a: Particle, b: Particle) -> ContactPair {
+        match self.last {
+            Some((la, lb, pair)) if la == a && lb == b => pair,
+            _ => {
+                let pair = ContactPair::new(a, Counterpart::Particle(b));
+                self.last = Some((a, b, pair));
+                pair
+            }
+        }
+    }
+
+    fn form(&mut self, a: Particle, b: Particle, law: &dyn ContactLaw) -> Option<Real> {
+        match self.form {
+            Some((la, lb, form)) if la == a && lb == b => form,
+            _ => {
+                let form = law.hertz_form(&self.pair(a, b));
+                self.form = Some((a, b, form));
+                form
+            }
+        }
+    }
+}
+
 fn particle(scene: &Scene, i: usize) -> Particle {
     Particle {
         radius: scene.radii[i],
@@ -104,44 +144,29 @@ impl ContactList {
     pub fn build(scene: &Scene, search: &mut NeighbourSearch, margin: Real) -> Self {
         let pairs = search.sphere_pairs(&scene.centers, &scene.radii, margin);
         let walls = search.wall_pairs(&scene.centers, &scene.radii, &scene.walls, margin);
-        let mut contacts = Vec::with_capacity(pairs.len() + walls.len());
-        let mut reach = Vec::with_capacity(pairs.len());
-        // The pair constants' divisions and square root are taken once per kind of pair:
-        // a run of candidates between particles alike (every pair of a monodisperse bed of
-        // one material) copies the last one's.
-        let mut last: Option<(Particle, Particle, ContactPair)> = None;
-        for [i, j] in pairs {
-            reach.push((i, j, scene.radii[i as usize] + scene.radii[j as usize]));
-            let (a, b) = (particle(scene, i as usize), particle(scene, j as usize));
-            let pair = match last {
-                Some((la, lb, pair)) if la == a && lb == b => pair,
-                _ => {
-                    let pair = ContactPair::new(a, Counterpart::Particle(b));
-                    last = Some((a, b, pair));
-                    pair
+        let reach: Vec<_> = pairs
+            .iter()
+            .map(|&[i, j]| (i, j, scene.radii[i as usize] + scene.radii[j as usize]))
+            .collect();
+        let walls = walls
+            .into_iter()
+            .map(|(i, w)| {
+                let b = match scene.walls[w as usize].shape {
+                    WallShape::Plane { .. } => Counterpart::Plane,
+                    WallShape::CylinderInside { radius } => Counterpart::CylinderInside { radius },
+                };
+                Contact {
+                    i,
+                    other: Other::Wall(w),
+                    pair: ContactPair::new(particle(scene, i as usize), b),
                 }
-            };
-            contacts.push(Contact {
-                i,
-                other: Other::Particle(j),
-                pair,
-            });
-        }
-        let n_pairs = contacts.len();
-        for (i, w) in walls {
-            let b = match scene.walls[w as usize].shape {
-                WallShape::Plane { .. } => Counterpart::Plane,
-                WallShape::CylinderInside { radius } => Counterpart::CylinderInside { radius },
-            };
-            contacts.push(Contact {
-                i,
-                other: Other::Wall(w),
-                pair: ContactPair::new(particle(scene, i as usize), b),
-            });
-        }
+            })
+            .collect();
         Self {
-            contacts,
-            n_pairs,
+            records: std::sync::OnceLock::new(),
+            particles: (0..scene.len()).map(|i| particle(scene, i)).collect(),
+            walls,
+            n_pairs: reach.len(),
             halves: Halves::of(&reach),
             reach,
             hertz_form: Vec::new(),
@@ -155,11 +180,49 @@ impl ContactList {
     /// ([`ContactList::hertz_form`]): all of them if the law declares the form for every
     /// pair, none otherwise.
     pub fn take_hertz_form(&mut self, law: &dyn ContactLaw) {
-        self.hertz_form = self.contacts[..self.n_pairs]
+        let mut pairs = PairsAlike::default();
+        if let [first, rest @ ..] = &self.particles[..]
+            && rest.iter().all(|p| p == first)
+        {
+            // Particles all alike: one pair, one answer.
+            self.hertz_form = match pairs.form(*first, *first, law) {
+                Some(form) => vec![form; self.n_pairs],
+                None => Vec::new(),
+            };
+            return;
+        }
+        self.hertz_form = self
+            .reach
             .iter()
-            .map(|c| law.hertz_form(&c.pair))
+            .map(|&(i, j, _)| {
+                let (a, b) = (self.particles[i as usize], self.particles[j as usize]);
+                pairs.form(a, b, law)
+            })
             .collect::<Option<Vec<_>>>()
             .unwrap_or_default();
+    }
+
+    /// The candidates: particle pairs first (sorted by (i, j)), then particle-wall ones.
+    pub fn contacts(&self) -> &[Contact] {
+        self.records.get_or_init(|| {
+            let mut pairs = PairsAlike::default();
+            let mut records = Vec::with_capacity(self.reach.len() + self.walls.len());
+            records.extend(self.reach.iter().map(|&(i, j, _)| {
+                let (a, b) = (self.particles[i as usize], self.particles[j as usize]);
+                Contact {
+                    i,
+                    other: Other::Particle(j),
+                    pair: pairs.pair(a, b),
+                }
+            }));
+            records.extend_from_slice(&self.walls);
+            records
+        })
+    }
+
+    /// The particle-wall candidates: [`ContactList::contacts`] from `n_pairs` on.
+    pub fn walls(&self) -> &[Contact] {
+        &self.walls
     }
 
     /// True when some body may have moved far enough for a contact to be missing: two
@@ -232,18 +295,25 @@ impl ContactList {
 
     /// True when the candidates are in the order of [`ContactList::order_key`], each once.
     pub fn is_in_order(&self) -> bool {
-        (self.contacts.windows(2))
+        (self.contacts().windows(2))
             .all(|w| Self::order_key(w[0].i, w[0].other) < Self::order_key(w[1].i, w[1].other))
     }
 
     /// Number of candidates.
     pub fn len(&self) -> usize {
-        self.contacts.len()
+        self.n_pairs + self.walls.len()
     }
 
     /// True when there is no candidate.
     pub fn is_empty(&self) -> bool {
-        self.contacts.is_empty()
+        self.len() == 0
+    }
+
+    /// The records, to be changed (tests of the order check).
+    #[cfg(test)]
+    fn contacts_mut(&mut self) -> &mut Vec<Contact> {
+        self.contacts();
+        self.records.get_mut().expect("made just now")
     }
 }
 
@@ -311,14 +381,15 @@ mod tests {
         );
         assert!(list.is_in_order());
         let mut swapped = list.clone();
-        swapped.contacts.swap(3, 4);
+        swapped.contacts_mut().swap(3, 4);
         assert!(!swapped.is_in_order());
         let mut twice = list.clone();
-        twice.contacts[4] = twice.contacts[3];
+        let c = twice.contacts()[3];
+        twice.contacts_mut()[4] = c;
         assert!(!twice.is_in_order());
         let mut wall_first = list;
         let last = wall_first.len() - 1;
-        wall_first.contacts.swap(0, last);
+        wall_first.contacts_mut().swap(0, last);
         assert!(!wall_first.is_in_order());
     }
 }

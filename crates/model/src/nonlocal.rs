@@ -214,7 +214,7 @@ impl NonlocalLayout {
     /// The layout of the candidate list (cheap: no pattern yet).
     pub fn new(n_particles: usize, list: &ContactList) -> Self {
         let mut sides = vec![Vec::new(); n_particles];
-        for (ci, c) in list.contacts.iter().enumerate() {
+        for (ci, c) in list.contacts().iter().enumerate() {
             sides[c.i as usize].push(Side { contact: ci });
             if let Other::Particle(j) = c.other {
                 sides[j as usize].push(Side { contact: ci });
@@ -416,14 +416,14 @@ impl NonlocalLayout {
         let parallel = list.len() >= self.split.from && rayon::current_num_threads() > 1;
         let geo: Vec<Geo> = if parallel {
             use rayon::prelude::*;
-            list.contacts.par_iter().enumerate().map(geo_of).collect()
+            list.contacts().par_iter().enumerate().map(geo_of).collect()
         } else {
-            list.contacts.iter().enumerate().map(geo_of).collect()
+            list.contacts().iter().enumerate().map(geo_of).collect()
         };
         // A residual alone skips every derivative.
         let jacobian = !matches!(sink, Sink::None);
         // Pass 2: force rows (2a).
-        for (ci, c) in list.contacts.iter().enumerate() {
+        for (ci, c) in list.contacts().iter().enumerate() {
             let g = &geo[ci];
             let i = c.i as usize;
             if g.p > 0.0 {
@@ -610,7 +610,7 @@ impl GammaRows<'_> {
     ) -> (Real, Real) {
         let (scene, nl, list, geo) = (self.scene, self.nl, self.list, self.geo);
         let (kappa, sigma, scale, jacobian) = (self.kappa, self.sigma, self.scale, self.jacobian);
-        let c = &list.contacts[ci];
+        let c = &list.contacts()[ci];
         let gc = &geo[ci];
         let row = self.offset + ci;
         let mut own = 0.0;
@@ -763,7 +763,7 @@ impl NonlocalLayout {
     fn closed_sides(&self, list: &ContactList, geo: &[Geo]) -> ClosedSides {
         let n = self.sides.len();
         let mut start = vec![0; n + 1];
-        for (c, g) in list.contacts.iter().zip(geo) {
+        for (c, g) in list.contacts().iter().zip(geo) {
             if g.p > 0.0 {
                 start[c.i as usize + 1] += 1;
                 if let Other::Particle(j) = c.other {
@@ -776,7 +776,7 @@ impl NonlocalLayout {
         }
         let mut next = start[..n].to_vec();
         let mut items = vec![(0, Vec3::zeros(), 0.0); start[n]];
-        for (k, (c, g)) in list.contacts.iter().zip(geo).enumerate() {
+        for (k, (c, g)) in list.contacts().iter().zip(geo).enumerate() {
             if g.p > 0.0 {
                 let i = c.i as usize;
                 items[next[i]] = (k as u32, direction(list, geo, k, i).0, g.p);
@@ -802,7 +802,7 @@ fn reach(
     geo: &[Geo],
 ) -> Option<Vec<Real>> {
     let mut load = vec![0.0; scene.len()];
-    for (c, g) in list.contacts.iter().zip(geo) {
+    for (c, g) in list.contacts().iter().zip(geo) {
         if g.p > 0.0 {
             load[c.i as usize] += g.p;
             if let Other::Particle(j) = c.other {
@@ -825,7 +825,7 @@ fn reach(
 /// Unit direction from the centre of particle `p` to contact `k`, and the other particle of
 /// the contact (None for a wall).
 fn direction(list: &ContactList, geo: &[Geo], k: usize, p: usize) -> (Vec3, Option<usize>) {
-    let c = &list.contacts[k];
+    let c = &list.contacts()[k];
     match c.other {
         // n points from j to i; from i the contact is at -n, from j at +n.
         Other::Particle(j) if c.i as usize == p => (-geo[k].n, Some(j as usize)),
@@ -845,7 +845,7 @@ fn dh_geom(
     g_p: &mut Vec3,
     g_q: &mut Vec3,
 ) {
-    let c = &list.contacts[k];
+    let c = &list.contacts()[k];
     let n = geo[k].n;
     match c.other {
         Other::Particle(_) => {
@@ -873,7 +873,7 @@ fn dh_geom_first(
 ) {
     let n = geo[c].n;
     *g_i -= n * d;
-    if let Other::Particle(_) = list.contacts[c].other {
+    if let Other::Particle(_) = list.contacts()[c].other {
         *g_j += n * d;
     }
 }

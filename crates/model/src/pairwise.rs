@@ -44,7 +44,7 @@ impl PairwiseLayout {
         for i in 0..n {
             e.extend(LOWER.iter().map(|&(a, b)| (3 * i + a, 3 * i + b)));
         }
-        for c in &list.contacts[..list.n_pairs] {
+        for c in &list.contacts()[..list.n_pairs] {
             let (i, j) = match c.other {
                 Other::Particle(j) => (c.i as usize, j as usize),
                 Other::Wall(_) => unreachable!("walls come after pairs"),
@@ -63,7 +63,7 @@ impl PairwiseLayout {
         let diag = (0..n)
             .map(|i| LOWER.map(|(a, b)| find(3 * i + a, 3 * i + b)))
             .collect();
-        let off = list.contacts[..list.n_pairs]
+        let off = list.contacts()[..list.n_pairs]
             .iter()
             .map(|c| {
                 let (i, j) = (
@@ -150,7 +150,7 @@ pub fn evaluate(
         energy: Some(0.0),
         ..Default::default()
     };
-    for (ci, c) in list.contacts.iter().enumerate() {
+    for (ci, c) in list.contacts().iter().enumerate() {
         let i = c.i as usize;
         let xi = x(i);
         match c.other {

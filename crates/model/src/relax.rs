@@ -465,7 +465,7 @@ pub fn forces(
         None => pairs.sum(force, stiffness, contact_force.as_deref_mut()),
         Some(halves) => pairs.sum_in_halves(halves, force, stiffness, contact_force.as_deref_mut()),
     };
-    for (ci, c) in list.contacts.iter().enumerate().skip(list.n_pairs) {
+    for (ci, c) in (list.n_pairs..).zip(list.walls()) {
         let i = c.i as usize;
         let xi = centers[i];
         let Other::Wall(w) = c.other else {
@@ -590,7 +590,7 @@ impl Pairs<'_> {
         // trait object or a read of the contact record; any other through the record.
         let nf = match form {
             Some(form) => hertz_form_force(form[ci], h),
-            None => self.law.normal_force(&self.list.contacts[ci].pair, h),
+            None => self.law.normal_force(&self.list.contacts()[ci].pair, h),
         };
         Some((i, j, d * (nf.force / dist), nf))
     }
@@ -946,7 +946,7 @@ mod tests {
     /// it: the compact loop must give the same bits.
     fn forces_from_records(scene: &Scene, list: &ContactList, shift: &[Real]) -> Vec<Vec3> {
         let mut f = vec![Vec3::zeros(); scene.len()];
-        for (ci, c) in list.contacts.iter().enumerate() {
+        for (ci, c) in list.contacts().iter().enumerate() {
             let i = c.i as usize;
             match c.other {
                 Other::Particle(j) => {
@@ -1148,7 +1148,7 @@ mod tests {
         };
         let list = ContactList::build(&scene, &mut NeighbourSearch::new(), 1e-5);
         assert_eq!(list.reach.len(), list.n_pairs);
-        for (&(i, j, r), c) in list.reach.iter().zip(&list.contacts) {
+        for (&(i, j, r), c) in list.reach.iter().zip(list.contacts()) {
             assert_eq!((Other::Particle(j), i), (c.other, c.i));
             assert_eq!(r, scene.radii[i as usize] + scene.radii[j as usize]);
         }

@@ -223,13 +223,7 @@ impl System {
 
     /// A copy of the evolving state.
     pub fn save_state(&self) -> State {
-        let gammas = self
-            .list
-            .contacts
-            .iter()
-            .zip(&self.gammas)
-            .map(|(c, g)| (c.i, c.other, *g))
-            .collect();
+        let gammas = self.save_gammas();
         let (list_centers, list_walls) = self.list.origin();
         State {
             centers: self.scene.centers.clone(),
@@ -273,7 +267,7 @@ impl System {
                 by_contact.iter().map(|&(i, o, g)| ((i, o), g)).collect();
             self.gammas = self
                 .list
-                .contacts
+                .contacts()
                 .iter()
                 .map(|c| map.get(&(c.i, c.other)).copied().unwrap_or(0.0))
                 .collect();
@@ -283,7 +277,7 @@ impl System {
         let mut from = by_contact.iter().peekable();
         self.gammas = self
             .list
-            .contacts
+            .contacts()
             .iter()
             .map(|c| {
                 let k = key(c.i, c.other);
@@ -330,8 +324,11 @@ impl System {
     }
 
     fn save_gammas(&self) -> Vec<(u32, Other, Real)> {
+        if self.gammas.is_empty() {
+            return Vec::new();
+        }
         self.list
-            .contacts
+            .contacts()
             .iter()
             .zip(&self.gammas)
             .map(|(c, g)| (c.i, c.other, *g))
@@ -842,7 +839,7 @@ impl System {
         let law = self.law.as_ref();
         let s = &self.scene;
         let mut out = Vec::new();
-        for (ci, c) in self.list.contacts.iter().enumerate() {
+        for (ci, c) in self.list.contacts().iter().enumerate() {
             let gamma = self.gammas.get(ci).copied().unwrap_or(0.0);
             let i = c.i as usize;
             let xi = s.centers[i];

@@ -327,7 +327,7 @@ fn weights_against_the_exact_right_hand_side(scene: &Scene) -> usize {
         };
         // Contact forces at the raised overlaps.
         let forces: Vec<Real> = list
-            .contacts
+            .contacts()
             .iter()
             .enumerate()
             .map(|(c, ct)| law.normal_force(&ct.pair, h_geom(ct) + u[n3 + c]).force)
@@ -353,7 +353,7 @@ fn weights_against_the_exact_right_hand_side(scene: &Scene) -> usize {
                 assert_eq!(r[n3 + c], kappa * u[n3 + c], "{form:?} contact {c}");
                 assert_eq!(*g, 0.0, "{form:?} contact {c}");
                 assert_eq!(forces[c], 0.0, "{form:?} contact {c}");
-                let h = h_geom(&list.contacts[c]);
+                let h = h_geom(&list.contacts()[c]);
                 assert!(h + rhs < 0.0 && h < 0.0, "{form:?} contact {c}");
                 continue;
             }
