@@ -25,8 +25,8 @@
 //! call. A search made with [`NeighbourSearch::with_shell`] keeps the pairs within a wider
 //! margin (a shell of three margins) and answers from them by filtering while no two spheres
 //! can have closed its skin; the few spheres that moved further are searched directly, each
-//! against every other. On the jammed 40,000-sphere bed a shell serves about five calls;
-//! rebuilds of the list there take 8.3 ms against 14.3 ms from scratch, the same lists. Sphere-wall pairs are a direct loop over spheres and walls, as
+//! against every other. On the jammed 40,000-sphere bed a shell serves about five calls
+//! (ARCHITECTURE.md, "The list's rebuilds answered from a shell"). Sphere-wall pairs are a direct loop over spheres and walls, as
 //! there are only a handful of walls.
 
 use grainpress_core::{Real, Vec3};
