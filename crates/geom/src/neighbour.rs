@@ -96,10 +96,8 @@ impl Shell {
                 fast.push(i);
             }
         }
-        let close = |i: usize, j: usize| {
-            let reach = radii[i] + radii[j] + margin;
-            reach > 0.0 && (centers[i] - centers[j]).norm_squared() < reach * reach
-        };
+        let close =
+            |i: usize, j: usize| within(&centers[i], &centers[j], radii[i], radii[j], margin);
         let kept = self.pairs.iter().filter(|&&[i, j]| {
             let (i, j) = (i as usize, j as usize);
             !self.fast[i] && !self.fast[j] && close(i, j)
@@ -118,7 +116,7 @@ impl Shell {
         direct.sort_unstable();
         direct.dedup();
         // The two sorted lists merged (none of `kept` touches a fast sphere).
-        let mut out = Vec::with_capacity(self.pairs.len().min(2 * direct.len() + n * 8));
+        let mut out = Vec::with_capacity(self.pairs.len());
         let mut direct = direct.into_iter().peekable();
         for p in kept {
             while let Some(d) = direct.next_if(|d| d < p) {
@@ -135,6 +133,14 @@ impl Shell {
 /// uniform grid rather than the tree: with cells of the largest diameter plus the margin,
 /// a cell then holds at most about eight times as many spheres as a monodisperse bed's.
 const GRID_SIZE_RATIO: Real = 2.0;
+
+/// Whether two spheres are closer than `margin`: the one test of every path (the grid, the
+/// tree, a shell's filter), so that each gives the same pairs, bit for bit.
+#[inline(always)]
+fn within(ci: &Vec3, cj: &Vec3, ri: Real, rj: Real, margin: Real) -> bool {
+    let reach = ri + rj + margin;
+    reach > 0.0 && (ci - cj).norm_squared() < reach * reach
+}
 
 /// Buffers of the uniform grid (a counting sort of the spheres by cell).
 #[derive(Default)]
@@ -235,9 +241,8 @@ fn grid_pairs(
                 found.resize(2 * (count + run.len()), [0, 0]);
             }
             for &(cj, rj, j) in &sorted[run] {
-                let reach = ri + rj + margin;
                 found[count] = [i.min(j), i.max(j)];
-                count += usize::from(reach > 0.0 && (ci - cj).norm_squared() < reach * reach);
+                count += usize::from(within(&ci, &cj, ri, rj, margin));
             }
         }
     }
@@ -380,8 +385,7 @@ impl NeighbourSearch {
         let pairs = &mut self.pairs;
         bvh.traverse_bvtt_single_tree::<false>(&mut self.workspace, &mut |a, b| {
             let (i, j) = (a as usize, b as usize);
-            let reach = radii[i] + radii[j] + margin;
-            if reach > 0.0 && (centers[i] - centers[j]).norm_squared() < reach * reach {
+            if within(&centers[i], &centers[j], radii[i], radii[j], margin) {
                 pairs.push(if a < b { [a, b] } else { [b, a] });
             }
         });
