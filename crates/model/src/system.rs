@@ -85,12 +85,11 @@ impl SystemConfig {
     /// The first setting `law` cannot take, as "field = value is invalid with this law:
     /// why" (`None`: it takes them all). [`System::new`] warns and ignores such a setting;
     /// the driver rejects it with the config's name.
-    pub fn conflict(&self, law: &dyn ContactLaw) -> Option<String> {
-        (!self.relax.newton_far && law.nonlocal().is_some()).then(|| {
+    pub fn conflict(&self, law: &dyn ContactLaw) -> Option<&'static str> {
+        (!self.relax.newton_far && law.nonlocal().is_some()).then_some(
             "relax.newton_far = false is invalid with this law: it applies to pairwise laws \
-             only (a per-particle law's solve far from balance starts with Newton at held gammas)"
-                .to_owned()
-        })
+             only (a per-particle law's solve far from balance starts with Newton at held gammas)",
+        )
     }
 }
 
