@@ -7,6 +7,8 @@
 
 use serde::{Deserialize, Serialize};
 
+pub mod parallel;
+
 /// The one floating-point type of grainpress.
 pub type Real = f64;
 /// A 3-vector of [`Real`].

@@ -26,9 +26,12 @@
 //! margin (a shell of three margins) and answers from them by filtering while no two spheres
 //! can have closed its skin; the few spheres that moved further are searched directly, each
 //! against every other. On the jammed 40,000-sphere bed a shell serves about five calls
-//! (ARCHITECTURE.md, "The list's rebuilds answered from a shell"). Sphere-wall pairs are a direct loop over spheres and walls, as
-//! there are only a handful of walls.
+//! (ARCHITECTURE.md, "The list's rebuilds answered from a shell"). Sphere-wall pairs are a
+//! direct loop over spheres and walls, as there are only a handful of walls. From 4,000
+//! spheres (`SPLIT_FROM`) the passes over spheres or pairs run in two halves on two threads
+//! ([`grainpress_core::parallel::both_if`]), joined in their order: the same list.
 
+use grainpress_core::parallel::both_if;
 use grainpress_core::{Real, Vec3};
 use parry3d_f64::bounding_volume::Aabb;
 use parry3d_f64::math::Point;
@@ -74,60 +77,98 @@ impl Shell {
     const FAST_MAX: usize = 16;
 
     /// The pairs within `margin` at `centers`, if the shell still holds them all; the same
-    /// list, in the same order, as a search from scratch.
+    /// list, in the same order, as a search from scratch. A bed of [`SPLIT_FROM`] spheres or
+    /// more is answered in two halves on two threads ([`both_if`]), each over half of the
+    /// spheres or of the kept pairs, and the halves are joined in their order.
     fn answer(&mut self, centers: &[Vec3], radii: &[Real], margin: Real) -> Option<Vec<[u32; 2]>> {
         let n = centers.len();
         if margin != self.margin || self.at.len() != n || self.radii[..] != radii[..] {
             return None;
         }
+        let split = n >= SPLIT_FROM;
+        let half = n / 2;
         let slow = Self::SLOW * self.skin;
-        let mut fast = Vec::new();
-        for (i, (c, a)) in centers.iter().zip(&self.at).enumerate() {
-            let d2 = (c - a).norm_squared();
-            if !d2.is_finite() {
-                return None;
-            }
-            let moved = d2 > slow * slow;
-            self.fast[i] = moved;
-            if moved {
-                if fast.len() == Self::FAST_MAX {
+        let Self {
+            at, pairs, fast, ..
+        } = self;
+        // The spheres from `first` on that moved by more than `slow`, each flagged in `fast`;
+        // `None` for a centre that is not finite or for more than FAST_MAX of them.
+        let moved = |first: usize, at: &[Vec3], fast: &mut [bool]| -> Option<Vec<usize>> {
+            let mut moved = Vec::new();
+            for (k, ((c, a), f)) in centers[first..].iter().zip(at).zip(fast).enumerate() {
+                let d2 = (c - a).norm_squared();
+                if !d2.is_finite() {
                     return None;
                 }
-                fast.push(i);
+                *f = d2 > slow * slow;
+                if *f {
+                    if moved.len() == Self::FAST_MAX {
+                        return None;
+                    }
+                    moved.push(first + k);
+                }
             }
+            Some(moved)
+        };
+        let (fast_lo, fast_hi) = fast.split_at_mut(half);
+        let (lo, hi) = both_if(
+            split,
+            || moved(0, &at[..half], fast_lo),
+            || moved(half, &at[half..], fast_hi),
+        );
+        let mut moved = lo?;
+        moved.extend(hi?);
+        if moved.len() > Self::FAST_MAX {
+            return None;
         }
+        let fast: &[bool] = fast;
         let close =
             |i: usize, j: usize| within(&centers[i], &centers[j], radii[i], radii[j], margin);
-        let kept = self.pairs.iter().filter(|&&[i, j]| {
-            let (i, j) = (i as usize, j as usize);
-            !self.fast[i] && !self.fast[j] && close(i, j)
-        });
-        if fast.is_empty() {
-            return Some(kept.copied().collect());
+        let keep = |pairs: &[[u32; 2]]| -> Vec<[u32; 2]> {
+            let kept = pairs.iter().filter(|&&[i, j]| {
+                let (i, j) = (i as usize, j as usize);
+                !fast[i] && !fast[j] && close(i, j)
+            });
+            kept.copied().collect()
+        };
+        let m = pairs.len() / 2;
+        let (mut kept, tail) = both_if(split, || keep(&pairs[..m]), || keep(&pairs[m..]));
+        kept.extend_from_slice(&tail);
+        if moved.is_empty() {
+            return Some(kept);
         }
-        let mut direct: Vec<[u32; 2]> = fast
-            .iter()
-            .flat_map(|&f| {
-                (0..n)
+        // The fast spheres' pairs, against the spheres of each half.
+        let direct = |others: std::ops::Range<usize>| -> Vec<[u32; 2]> {
+            let pairs = moved.iter().flat_map(|&f| {
+                others
+                    .clone()
                     .filter(move |&j| j != f && close(f, j))
                     .map(move |j| [f.min(j) as u32, f.max(j) as u32])
-            })
-            .collect();
+            });
+            pairs.collect()
+        };
+        let (mut direct, more) = both_if(split, || direct(0..half), || direct(half..n));
+        direct.extend(more);
         direct.sort_unstable();
         direct.dedup();
         // The two sorted lists merged (none of `kept` touches a fast sphere).
-        let mut out = Vec::with_capacity(self.pairs.len());
+        let mut out = Vec::with_capacity(kept.len() + direct.len());
         let mut direct = direct.into_iter().peekable();
         for p in kept {
-            while let Some(d) = direct.next_if(|d| d < p) {
+            while let Some(d) = direct.next_if(|d| *d < p) {
                 out.push(d);
             }
-            out.push(*p);
+            out.push(p);
         }
         out.extend(direct);
         Some(out)
     }
 }
+
+/// Spheres from which a search is made in two halves on two threads: about the size from which
+/// the relaxation's force pass is ([`grainpress_core::parallel`]); below it the hand-offs
+/// cost more than they give.
+const SPLIT_FROM: usize = 4_000;
 
 /// Largest ratio of the largest to the smallest radius for which sphere pairs come from a
 /// uniform grid rather than the tree: with cells of the largest diameter plus the margin,
@@ -149,8 +190,10 @@ struct Grid {
     start: Vec<u32>,
     /// The spheres in cell order: centre, radius, index.
     sorted: Vec<(Vec3, Real, u32)>,
-    /// Pairs in the order found, and offsets by first index.
+    /// Pairs in the order found (by the spheres of the first half, and of the second),
+    /// and offsets by first index.
     found: Vec<[u32; 2]>,
+    found_hi: Vec<[u32; 2]>,
     fill: Vec<u32>,
 }
 
@@ -197,6 +240,7 @@ fn grid_pairs(
         start,
         sorted,
         found,
+        found_hi,
         fill,
     } = grid;
     cell_of.clear();
@@ -221,32 +265,41 @@ fn grid_pairs(
     // Each pair is visited once, from the earlier sphere in that order: the rest of its own
     // row of cells, the next row, and the three rows of the layer above (a half stencil).
     // The pairs are written without a branch on the distance test, whose outcome is
-    // unpredictable: every candidate is stored, and the count only moves for a pair.
-    found.clear();
-    let mut count = 0;
-    for (a, &(ci, ri, i)) in sorted.iter().enumerate() {
-        let [x, y, z] = index(&ci);
-        let (x0, x1) = (x.saturating_sub(1), (x + 1).min(d.x - 1));
-        let row = |cy: usize, cz: usize| {
-            start[flat([x0, cy, cz])] as usize..start[flat([x1, cy, cz]) + 1] as usize
-        };
-        let own = a + 1..row(y, z).end;
-        let next = (y + 1 < d.y).then(|| row(y + 1, z));
-        let above = (z + 1 < d.z)
-            .then(|| (y.saturating_sub(1)..=(y + 1).min(d.y - 1)).map(move |cy| row(cy, z + 1)))
-            .into_iter()
-            .flatten();
-        for run in std::iter::once(own).chain(next).chain(above) {
-            if found.len() < count + run.len() {
-                found.resize(2 * (count + run.len()), [0, 0]);
-            }
-            for &(cj, rj, j) in &sorted[run] {
-                found[count] = [i.min(j), i.max(j)];
-                count += usize::from(within(&ci, &cj, ri, rj, margin));
+    // unpredictable: every candidate is stored, and the count only moves for a pair. The
+    // spheres of a large bed are visited in two halves on two threads, the second half's
+    // pairs then put after the first's: the order of one pass.
+    let (sorted, start) = (&sorted[..], &start[..]);
+    let visit = |spheres: std::ops::Range<usize>, found: &mut Vec<[u32; 2]>| {
+        found.clear();
+        let mut count = 0;
+        for (a, &(ci, ri, i)) in spheres.clone().zip(&sorted[spheres]) {
+            let [x, y, z] = index(&ci);
+            let (x0, x1) = (x.saturating_sub(1), (x + 1).min(d.x - 1));
+            let row = |cy: usize, cz: usize| {
+                start[flat([x0, cy, cz])] as usize..start[flat([x1, cy, cz]) + 1] as usize
+            };
+            let own = a + 1..row(y, z).end;
+            let next = (y + 1 < d.y).then(|| row(y + 1, z));
+            let above = (z + 1 < d.z)
+                .then(|| (y.saturating_sub(1)..=(y + 1).min(d.y - 1)).map(move |cy| row(cy, z + 1)))
+                .into_iter()
+                .flatten();
+            for run in std::iter::once(own).chain(next).chain(above) {
+                if found.len() < count + run.len() {
+                    found.resize(2 * (count + run.len()), [0, 0]);
+                }
+                for &(cj, rj, j) in &sorted[run] {
+                    found[count] = [i.min(j), i.max(j)];
+                    count += usize::from(within(&ci, &cj, ri, rj, margin));
+                }
             }
         }
-    }
-    found.truncate(count);
+        found.truncate(count);
+    };
+    let split = n >= SPLIT_FROM;
+    let half = if split { n / 2 } else { n };
+    both_if(split, || visit(0..half, found), || visit(half..n, found_hi));
+    found.extend_from_slice(found_hi);
     // Sorted by (i, j) without comparisons: a counting sort by the second index, then a
     // stable one by the first.
     let by = |key: usize, from: &[[u32; 2]], to: &mut Vec<[u32; 2]>, fill: &mut Vec<u32>| {
@@ -408,14 +461,27 @@ impl NeighbourSearch {
             radii.len(),
             "centers and radii differ in length"
         );
-        let mut out = Vec::new();
-        for (i, (c, &r)) in centers.iter().zip(radii).enumerate() {
-            for (k, w) in walls.iter().enumerate() {
-                if w.signed_distance(c) - r < margin {
-                    out.push((i as u32, k as u32));
+        // In two halves of the spheres for a large bed, the second's pairs after the first's.
+        let pass = |first: usize, centers: &[Vec3], radii: &[Real]| {
+            let mut out = Vec::new();
+            for (i, (c, &r)) in (first..).zip(centers.iter().zip(radii)) {
+                for (k, w) in walls.iter().enumerate() {
+                    if w.signed_distance(c) - r < margin {
+                        out.push((i as u32, k as u32));
+                    }
                 }
             }
-        }
+            out
+        };
+        let n = centers.len().min(radii.len());
+        let split = n >= SPLIT_FROM;
+        let half = if split { n / 2 } else { n };
+        let (mut out, rest) = both_if(
+            split,
+            || pass(0, &centers[..half], &radii[..half]),
+            || pass(half, &centers[half..n], &radii[half..n]),
+        );
+        out.extend(rest);
         out
     }
 }
@@ -478,6 +544,8 @@ mod tests {
             (1500, 3, 0.25, 0.9),
             (1500, 4, 0.0, 0.5),
             (800, 5, -0.1, 0.3),
+            // Above SPLIT_FROM: the spheres visited in two halves.
+            (5000, 7, 0.15, 0.2),
         ] {
             let (c, r) = random_bed(n, seed);
             // Radii within a ratio of 2: 1 .. 1 + spread.
@@ -506,8 +574,9 @@ mod tests {
         // A bed that moves a little at each call, with a few spheres that move far: the
         // search with a shell returns what a fresh search does, and rebuilds the shell only
         // once the slow spheres may have closed its skin or too many moved far.
-        for (spread, margin) in [(0.0, 0.15), (0.8, 0.3)] {
-            let (mut c, r) = random_bed(2000, 11);
+        // The first bed above SPLIT_FROM (answered in halves), the second below it.
+        for (n, spread, margin) in [(5000, 0.0, 0.15), (2000, 0.8, 0.3)] {
+            let (mut c, r) = random_bed(n, 11);
             let r: Vec<Real> = r.iter().map(|x| 1.0 + spread * (x - 0.5)).collect();
             let mut rng = ChaCha8Rng::seed_from_u64(12);
             let mut kept = NeighbourSearch::with_shell();
@@ -571,23 +640,26 @@ mod tests {
 
     #[test]
     fn wall_pairs_match_brute_force() {
-        let (c, r) = random_bed(500, 7);
-        let side = c.iter().fold(0.0_f64, |m, x| m.max(x.x));
-        let walls = vec![
-            Wall::plane("bottom", Vec3::zeros(), Vec3::z()),
-            Wall::plane("top", Vec3::new(0.0, 0.0, side), -Vec3::z()),
-            Wall::cylinder_inside("die", 0.5 * side),
-        ];
-        let got = NeighbourSearch::new().wall_pairs(&c, &r, &walls, 0.3);
-        let mut want = Vec::new();
-        for i in 0..c.len() {
-            for (k, w) in walls.iter().enumerate() {
-                if w.signed_distance(&c[i]) - r[i] < 0.3 {
-                    want.push((i as u32, k as u32));
+        // The larger bed above SPLIT_FROM: its spheres taken in two halves.
+        for (n, seed) in [(500, 7), (5000, 8)] {
+            let (c, r) = random_bed(n, seed);
+            let side = c.iter().fold(0.0_f64, |m, x| m.max(x.x));
+            let walls = vec![
+                Wall::plane("bottom", Vec3::zeros(), Vec3::z()),
+                Wall::plane("top", Vec3::new(0.0, 0.0, side), -Vec3::z()),
+                Wall::cylinder_inside("die", 0.5 * side),
+            ];
+            let got = NeighbourSearch::new().wall_pairs(&c, &r, &walls, 0.3);
+            let mut want = Vec::new();
+            for i in 0..c.len() {
+                for (k, w) in walls.iter().enumerate() {
+                    if w.signed_distance(&c[i]) - r[i] < 0.3 {
+                        want.push((i as u32, k as u32));
+                    }
                 }
             }
+            assert_eq!(got, want);
+            assert!(want.len() > n / 50);
         }
-        assert_eq!(got, want);
-        assert!(want.len() > 10);
     }
 }

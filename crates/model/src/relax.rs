@@ -16,10 +16,11 @@
 //! an exact update at every convergence check.
 
 use grainpress_contact::{ContactLaw, NormalForce, hertz_form_force};
+use grainpress_core::parallel::both;
 use grainpress_core::{Real, Vec3};
 use serde::{Deserialize, Serialize};
 
-use crate::contacts::{ContactList, Halves, Other};
+use crate::contacts::{Contact, ContactList, Halves, Other};
 use crate::nonlocal::GammaWeights;
 use crate::pairwise::shift_of;
 use crate::scene::Scene;
@@ -449,47 +450,41 @@ pub fn forces(
     stiffness: &mut [Real],
     mut contact_force: Option<&mut [Real]>,
 ) -> (Real, usize) {
-    force.iter_mut().for_each(|f| *f = Vec3::zeros());
-    stiffness.iter_mut().for_each(|k| *k = 0.0);
     if let Some(p) = contact_force.as_deref_mut() {
         p.iter_mut().for_each(|p| *p = 0.0);
     }
-    // Particle pairs, from the compact list; a long list in two halves on two threads.
     let pairs = Pairs {
+        scene,
         law,
         list,
         shift,
         centers,
     };
-    let (mut force_sum, mut closed) = match list.halves {
-        None => pairs.sum(force, stiffness, contact_force.as_deref_mut()),
-        Some(halves) => pairs.sum_in_halves(halves, force, stiffness, contact_force.as_deref_mut()),
-    };
+    // A long list in two halves on two threads, the walls of each half's particles with it.
+    if let Some(halves) = list.halves {
+        return pairs.sum_in_halves(halves, force, stiffness, contact_force);
+    }
+    force.iter_mut().for_each(|f| *f = Vec3::zeros());
+    stiffness.iter_mut().for_each(|k| *k = 0.0);
+    let (mut force_sum, mut closed) = pairs.sum(force, stiffness, contact_force.as_deref_mut());
     for (ci, c) in (list.n_pairs..).zip(list.walls()) {
-        let i = c.i as usize;
-        let xi = centers[i];
-        let Other::Wall(w) = c.other else {
-            unreachable!("walls come after the particle pairs")
-        };
-        let wall = &scene.walls[w as usize];
-        let h = scene.radii[i] - wall.signed_distance(&xi) + shift_of(shift, ci);
-        if h <= 0.0 {
+        let Some((i, f, nf)) = pairs.wall(ci, c) else {
             continue;
-        }
-        let nf = law.normal_force(&c.pair, h);
+        };
         if let Some(p) = contact_force.as_deref_mut() {
             p[ci] = nf.force;
         }
         force_sum += nf.force;
         closed += 1;
-        force[i] += wall.normal_at(&xi) * nf.force;
+        force[i] += f;
         stiffness[i] += nf.stiffness;
     }
     (force_sum, closed)
 }
 
-/// What the particle-pair candidates' forces are taken from.
+/// What the candidates' forces are taken from.
 struct Pairs<'a> {
+    scene: &'a Scene,
     law: &'a dyn ContactLaw,
     list: &'a ContactList,
     shift: &'a [Real],
@@ -511,9 +506,12 @@ struct Sums<'a> {
 }
 
 impl Pairs<'_> {
-    /// [`Pairs::sum`] of all particle-pair candidates, the two `halves` at the same time,
-    /// each into its own particles; the first half's sums on the second half's particles
-    /// (`spill`) are added after the second half's own.
+    /// [`forces`] in two halves at the same time: each half's particle-pair candidates into
+    /// its own particles, and then the walls of the particles only it has touched; the first
+    /// half's sums on the second half's particles (`spill`) are added after the second half's
+    /// own, and then the walls of those particles. Every particle's sum, and the summed normal
+    /// force (the pairs' halves, then the walls in their order), is added in the order of
+    /// one pass.
     fn sum_in_halves(
         &self,
         halves: Halves,
@@ -522,45 +520,120 @@ impl Pairs<'_> {
         contact_force: Option<&mut [Real]>,
     ) -> (Real, usize) {
         let (n, at, p) = (force.len(), halves.at, halves.particle);
+        let n_pairs = self.list.n_pairs;
+        // The wall candidates, sorted by particle: those of the first half's particles, of
+        // the particles it spills into, and of the rest.
+        let walls = self.list.walls();
+        debug_assert!(
+            walls.is_sorted_by_key(|c| c.i),
+            "wall candidates sorted by particle"
+        );
+        let lo_end = walls.partition_point(|c| (c.i as usize) < p);
+        let mid_end = walls.partition_point(|c| (c.i as usize) < halves.spill_end);
+        let mut wall_force: Vec<Option<Real>> = vec![None; walls.len()];
+        let (wall_lo, rest) = wall_force.split_at_mut(lo_end);
+        let (wall_mid, wall_hi) = rest.split_at_mut(mid_end - lo_end);
         let (force_lo, force_hi) = force.split_at_mut(p);
         let (stiffness_lo, stiffness_hi) = stiffness.split_at_mut(p);
-        let (contact_lo, contact_hi) = match contact_force {
+        let (contact_lo, contact_hi, mut contact_walls) = match contact_force {
             Some(c) => {
-                let (lo, hi) = c.split_at_mut(at);
-                (Some(lo), Some(hi))
+                let (pairs, walls) = c.split_at_mut(n_pairs);
+                let (lo, hi) = pairs.split_at_mut(at);
+                (Some(lo), Some(hi), Some(walls))
             }
-            None => (None, None),
+            None => (None, None, None),
         };
         let spill = halves.spill_end - p;
         let (mut spill_force, mut spill_stiffness) = (vec![Vec3::zeros(); spill], vec![0.0; spill]);
-        let first = Sums {
-            base: 0,
-            split: p,
-            force: force_lo,
-            stiffness: stiffness_lo,
-            spill_force: &mut spill_force,
-            spill_stiffness: &mut spill_stiffness,
-            contact_force: contact_lo,
-        };
-        let second = Sums {
-            base: p,
-            split: n,
-            force: force_hi,
-            stiffness: stiffness_hi,
-            spill_force: &mut [],
-            spill_stiffness: &mut [],
-            contact_force: contact_hi,
-        };
-        let n_pairs = self.list.n_pairs;
         let (lo, hi) = both(
-            || self.sum_half(0..at, first),
-            || self.sum_half(at..n_pairs, second),
+            || {
+                force_lo.fill(Vec3::zeros());
+                stiffness_lo.fill(0.0);
+                let first = Sums {
+                    base: 0,
+                    split: p,
+                    force: &mut *force_lo,
+                    stiffness: &mut *stiffness_lo,
+                    spill_force: &mut spill_force,
+                    spill_stiffness: &mut spill_stiffness,
+                    contact_force: contact_lo,
+                };
+                let total = self.sum_half(0..at, first);
+                self.add_walls(0..lo_end, 0, force_lo, stiffness_lo, wall_lo);
+                total
+            },
+            || {
+                force_hi.fill(Vec3::zeros());
+                stiffness_hi.fill(0.0);
+                let second = Sums {
+                    base: p,
+                    split: n,
+                    force: &mut *force_hi,
+                    stiffness: &mut *stiffness_hi,
+                    spill_force: &mut [],
+                    spill_stiffness: &mut [],
+                    contact_force: contact_hi,
+                };
+                let total = self.sum_half(at..n_pairs, second);
+                self.add_walls(mid_end..walls.len(), p, force_hi, stiffness_hi, wall_hi);
+                total
+            },
         );
         for (q, (f, k)) in spill_force.iter().zip(&spill_stiffness).enumerate() {
             force[p + q] += f;
             stiffness[p + q] += k;
         }
-        (lo.0 + hi.0, lo.1 + hi.1)
+        self.add_walls(lo_end..mid_end, 0, force, stiffness, wall_mid);
+        let (mut force_sum, mut closed) = (lo.0 + hi.0, lo.1 + hi.1);
+        for (k, f) in wall_force.iter().enumerate() {
+            if let Some(f) = *f {
+                if let Some(c) = contact_walls.as_deref_mut() {
+                    c[k] = f;
+                }
+                force_sum += f;
+                closed += 1;
+            }
+        }
+        (force_sum, closed)
+    }
+
+    /// Particle-wall candidate `ci` (record `c`) if it is closed: its particle, the force on
+    /// it and the normal force.
+    #[inline(always)]
+    fn wall(&self, ci: usize, c: &Contact) -> Option<(usize, Vec3, NormalForce)> {
+        let i = c.i as usize;
+        let xi = self.centers[i];
+        let Other::Wall(w) = c.other else {
+            unreachable!("walls come after the particle pairs")
+        };
+        let wall = &self.scene.walls[w as usize];
+        let h = self.scene.radii[i] - wall.signed_distance(&xi) + shift_of(self.shift, ci);
+        if h <= 0.0 {
+            return None;
+        }
+        let nf = self.law.normal_force(&c.pair, h);
+        Some((i, wall.normal_at(&xi) * nf.force, nf))
+    }
+
+    /// Adds the forces of the wall candidates `range` (indices into the list's walls) to
+    /// their particles, `force[i - base]` and `stiffness[i - base]`, and notes each one's
+    /// normal force (`None` if open) in `normal[k]`, `k` from the range's start.
+    fn add_walls(
+        &self,
+        range: std::ops::Range<usize>,
+        base: usize,
+        force: &mut [Vec3],
+        stiffness: &mut [Real],
+        normal: &mut [Option<Real>],
+    ) {
+        let walls = &self.list.walls()[range.clone()];
+        for ((k, c), normal) in range.zip(walls).zip(normal) {
+            if let Some((i, f, nf)) = self.wall(self.list.n_pairs + k, c) {
+                *normal = Some(nf.force);
+                force[i - base] += f;
+                stiffness[i - base] += nf.stiffness;
+            }
+        }
     }
 
     /// The candidate `ci` if it is closed: its particles, the force on the first and the
@@ -844,62 +917,6 @@ impl Sums<'_> {
     }
 }
 
-/// `a()` on this thread and `b()` on the relaxation's helper thread, at the same time, when
-/// rayon's pool has more than one thread (`RAYON_NUM_THREADS`); otherwise, or if the helper
-/// could not be had, `b()` here after `a()`.
-///
-/// The helper is a rayon pool of one thread of its own ([`helper`]), not the global pool:
-/// from outside it, `rayon::join` runs both closures on its workers, whose spinning for work
-/// then takes a core from the relaxation's serial part (measured: a 40,000-sphere FIRE
-/// iteration 25 % slower than on one thread). This thread waits for `b` by spinning first:
-/// `a` and `b` are the two halves of one pass and end within microseconds of each other,
-/// which a sleep and a wake-up would cost several times over; but only briefly, for on a
-/// busy machine the helper may wait for a core, and a spinning thread would hold one.
-fn both<A, B: Send>(a: impl FnOnce() -> A, b: impl FnOnce() -> B + Send) -> (A, B) {
-    use std::sync::atomic::{AtomicBool, Ordering};
-    let Some(pool) = (rayon::current_num_threads() > 1).then(helper).flatten() else {
-        let a = a();
-        return (a, b());
-    };
-    let done = AtomicBool::new(false);
-    let mut out = None;
-    let a = pool.in_place_scope(|scope| {
-        scope.spawn(|_| {
-            out = Some(b());
-            done.store(true, Ordering::Release);
-        });
-        let a = a();
-        // A short spin (tens of microseconds); past it the helper has no core to itself (the
-        // machine is busy), and the scope's end waits for it asleep instead.
-        for _ in 0..SPINS {
-            if done.load(Ordering::Acquire) {
-                break;
-            }
-            std::hint::spin_loop();
-        }
-        a
-    });
-    (a, out.expect("b ran, or its panic was resumed"))
-}
-
-/// Spins of [`both`]'s wait for the helper before it sleeps.
-const SPINS: u32 = 4_096;
-
-/// The relaxation's helper thread: a rayon pool of one thread, made at the first call; `None`
-/// if it could not be made.
-fn helper() -> Option<&'static rayon::ThreadPool> {
-    static HELPER: std::sync::OnceLock<Option<rayon::ThreadPool>> = std::sync::OnceLock::new();
-    HELPER
-        .get_or_init(|| {
-            rayon::ThreadPoolBuilder::new()
-                .num_threads(1)
-                .thread_name(|_| "grainpress-relax".into())
-                .build()
-                .ok()
-        })
-        .as_ref()
-}
-
 #[cfg(test)]
 mod tests {
     use grainpress_core::Material;
@@ -1041,13 +1058,41 @@ mod tests {
 
     #[test]
     fn a_list_in_two_halves_sums_as_one_pass_and_the_same_on_one_thread_as_on_two() {
-        let scene = lattice_bed([9, 9, 16]);
-        let mut list = ContactList::build(&scene, &mut NeighbourSearch::new(), 0.15 * 1.25e-4);
+        let mut scene = lattice_bed([9, 9, 16]);
+        // Walls touching particles of both halves and of the spill: a side plane through
+        // every layer and a lid on the top one, each just overlapping some spheres.
+        let r = 1.25e-4;
+        let top = scene.centers.iter().map(|c| c.z).fold(0.0, Real::max);
+        scene.walls.push(Wall::plane(
+            "side",
+            Vec3::new(-0.999 * r, 0.0, 0.0),
+            Vec3::x(),
+        ));
+        scene.walls.push(Wall::plane(
+            "lid",
+            Vec3::new(0.0, 0.0, top + 0.999 * r),
+            -Vec3::z(),
+        ));
+        let mut list = ContactList::build(&scene, &mut NeighbourSearch::new(), 0.15 * r);
         list.take_hertz_form(&Hertz);
         let halves = list
             .halves
             .expect("a list of more than 20,000 pairs is split");
         assert!(halves.spill_end > halves.particle, "{halves:?}");
+        let groups = [
+            0..halves.particle,
+            halves.particle..halves.spill_end,
+            halves.spill_end..scene.len(),
+        ];
+        let (_, _, p, _) = all_forces(&scene, &list, &[]);
+        for g in &groups {
+            let closed = (list.n_pairs..list.len())
+                .filter(|&ci| {
+                    g.contains(&(list.walls()[ci - list.n_pairs].i as usize)) && p[ci] > 0.0
+                })
+                .count();
+            assert!(closed > 0, "closed wall contacts on the particles {g:?}");
+        }
         let mut whole = list.clone();
         whole.halves = None;
         let eval = |list: &ContactList| all_forces(&scene, list, &[]);
@@ -1083,6 +1128,29 @@ mod tests {
         }
         // The round-off does show in the spill, so the comparison there is not vacuous.
         assert!(rounded > 0);
+        // A particle's walls come after all its pair forces, the spill's too: the split sums
+        // are those of the same list without walls plus each closed wall's force in the
+        // list's order, bit for bit on every particle.
+        let mut bare = scene.clone();
+        bare.walls.clear();
+        let mut bare_list = ContactList::build(&bare, &mut NeighbourSearch::new(), 0.15 * r);
+        bare_list.take_hertz_form(&Hertz);
+        assert_eq!(bare_list.halves, list.halves);
+        let (mut want_f, mut want_k, ..) =
+            two_threads.install(|| all_forces(&bare, &bare_list, &[]));
+        for c in list.walls() {
+            let (i, Other::Wall(w)) = (c.i as usize, c.other) else {
+                unreachable!()
+            };
+            let (wall, x) = (&scene.walls[w as usize], scene.centers[i]);
+            let h = scene.radii[i] - wall.signed_distance(&x);
+            if h > 0.0 {
+                let nf = Hertz.normal_force(&c.pair, h);
+                want_f[i] += wall.normal_at(&x) * nf.force;
+                want_k[i] += nf.stiffness;
+            }
+        }
+        assert_eq!((&split.0, &split.1), (&want_f, &want_k));
     }
 
     #[test]
