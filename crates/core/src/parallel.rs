@@ -20,8 +20,7 @@
 pub fn both<A, B: Send>(a: impl FnOnce() -> A, b: impl FnOnce() -> B + Send) -> (A, B) {
     use std::sync::atomic::{AtomicBool, Ordering};
     let Some(pool) = (rayon::current_num_threads() > 1).then(helper).flatten() else {
-        let a = a();
-        return (a, b());
+        return in_turn(a, b);
     };
     let done = AtomicBool::new(false);
     let mut out = None;
@@ -69,10 +68,11 @@ pub fn both_if<A, B: Send>(
     a: impl FnOnce() -> A,
     b: impl FnOnce() -> B + Send,
 ) -> (A, B) {
-    if split {
-        both(a, b)
-    } else {
-        let a = a();
-        (a, b())
-    }
+    if split { both(a, b) } else { in_turn(a, b) }
+}
+
+/// `a()` then `b()`, on this thread.
+fn in_turn<A, B>(a: impl FnOnce() -> A, b: impl FnOnce() -> B) -> (A, B) {
+    let a = a();
+    (a, b())
 }

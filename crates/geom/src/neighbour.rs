@@ -86,7 +86,7 @@ impl Shell {
             return None;
         }
         let split = n >= SPLIT_FROM;
-        let half = n / 2;
+        let half = middle(split, n);
         let slow = Self::SLOW * self.skin;
         let Self {
             at, pairs, fast, ..
@@ -131,7 +131,7 @@ impl Shell {
             });
             kept.copied().collect()
         };
-        let m = pairs.len() / 2;
+        let m = middle(split, pairs.len());
         let (mut kept, tail) = both_if(split, || keep(&pairs[..m]), || keep(&pairs[m..]));
         kept.extend_from_slice(&tail);
         if moved.is_empty() {
@@ -169,6 +169,12 @@ impl Shell {
 /// the relaxation's force pass is ([`grainpress_core::parallel`]); below it the hand-offs
 /// cost more than they give.
 const SPLIT_FROM: usize = 4_000;
+
+/// Where a pass over `len` items is cut into the halves of [`both_if`]: the middle if
+/// `split`, otherwise the end (the second half empty, nothing to join).
+fn middle(split: bool, len: usize) -> usize {
+    if split { len / 2 } else { len }
+}
 
 /// Largest ratio of the largest to the smallest radius for which sphere pairs come from a
 /// uniform grid rather than the tree: with cells of the largest diameter plus the margin,
@@ -297,7 +303,7 @@ fn grid_pairs(
         found.truncate(count);
     };
     let split = n >= SPLIT_FROM;
-    let half = if split { n / 2 } else { n };
+    let half = middle(split, n);
     both_if(split, || visit(0..half, found), || visit(half..n, found_hi));
     found.extend_from_slice(found_hi);
     // Sorted by (i, j) without comparisons: a counting sort by the second index, then a
@@ -475,7 +481,7 @@ impl NeighbourSearch {
         };
         let n = centers.len().min(radii.len());
         let split = n >= SPLIT_FROM;
-        let half = if split { n / 2 } else { n };
+        let half = middle(split, n);
         let (mut out, rest) = both_if(
             split,
             || pass(0, &centers[..half], &radii[..half]),

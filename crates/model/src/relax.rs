@@ -467,18 +467,13 @@ pub fn forces(
     force.iter_mut().for_each(|f| *f = Vec3::zeros());
     stiffness.iter_mut().for_each(|k| *k = 0.0);
     let (mut force_sum, mut closed) = pairs.sum(force, stiffness, contact_force.as_deref_mut());
-    for (ci, c) in (list.n_pairs..).zip(list.walls()) {
-        let Some((i, f, nf)) = pairs.wall(ci, c) else {
-            continue;
-        };
+    pairs.add_walls(0..list.walls().len(), 0, force, stiffness, |k, f| {
         if let Some(p) = contact_force.as_deref_mut() {
-            p[ci] = nf.force;
+            p[list.n_pairs + k] = f;
         }
-        force_sum += nf.force;
+        force_sum += f;
         closed += 1;
-        force[i] += f;
-        stiffness[i] += nf.stiffness;
-    }
+    });
     (force_sum, closed)
 }
 
@@ -559,7 +554,9 @@ impl Pairs<'_> {
                     contact_force: contact_lo,
                 };
                 let total = self.sum_half(0..at, first);
-                self.add_walls(0..lo_end, 0, force_lo, stiffness_lo, wall_lo);
+                self.add_walls(0..lo_end, 0, force_lo, stiffness_lo, |k, f| {
+                    wall_lo[k] = Some(f)
+                });
                 total
             },
             || {
@@ -575,7 +572,8 @@ impl Pairs<'_> {
                     contact_force: contact_hi,
                 };
                 let total = self.sum_half(at..n_pairs, second);
-                self.add_walls(mid_end..walls.len(), p, force_hi, stiffness_hi, wall_hi);
+                let note = |k: usize, f| wall_hi[k - mid_end] = Some(f);
+                self.add_walls(mid_end..walls.len(), p, force_hi, stiffness_hi, note);
                 total
             },
         );
@@ -583,7 +581,9 @@ impl Pairs<'_> {
             force[p + q] += f;
             stiffness[p + q] += k;
         }
-        self.add_walls(lo_end..mid_end, 0, force, stiffness, wall_mid);
+        self.add_walls(lo_end..mid_end, 0, force, stiffness, |k, f| {
+            wall_mid[k - lo_end] = Some(f)
+        });
         let (mut force_sum, mut closed) = (lo.0 + hi.0, lo.1 + hi.1);
         for (k, f) in wall_force.iter().enumerate() {
             if let Some(f) = *f {
@@ -615,21 +615,21 @@ impl Pairs<'_> {
         Some((i, wall.normal_at(&xi) * nf.force, nf))
     }
 
-    /// Adds the forces of the wall candidates `range` (indices into the list's walls) to
-    /// their particles, `force[i - base]` and `stiffness[i - base]`, and notes each one's
-    /// normal force (`None` if open) in `normal[k]`, `k` from the range's start.
+    /// Adds the forces of the closed wall candidates `range` (indices into the list's walls)
+    /// to their particles, `force[i - base]` and `stiffness[i - base]`, in the list's order,
+    /// and hands each one's index and normal force to `closed`.
     fn add_walls(
         &self,
         range: std::ops::Range<usize>,
         base: usize,
         force: &mut [Vec3],
         stiffness: &mut [Real],
-        normal: &mut [Option<Real>],
+        mut closed: impl FnMut(usize, Real),
     ) {
         let walls = &self.list.walls()[range.clone()];
-        for ((k, c), normal) in range.zip(walls).zip(normal) {
+        for (k, c) in range.zip(walls) {
             if let Some((i, f, nf)) = self.wall(self.list.n_pairs + k, c) {
-                *normal = Some(nf.force);
+                closed(k, nf.force);
                 force[i - base] += f;
                 stiffness[i - base] += nf.stiffness;
             }
