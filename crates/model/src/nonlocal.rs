@@ -22,6 +22,7 @@
 use std::sync::Arc;
 
 use grainpress_contact::{ContactLaw, NonlocalCoupling, NonlocalForm, Particle};
+use grainpress_core::parallel::{both, both_if};
 use grainpress_core::{Mat3, Real, Vec3};
 use grainpress_solver::{CscPattern, NodeGeometry};
 
@@ -166,16 +167,28 @@ impl GammaWeights {
     }
 
     /// Sets `gammas` to W `forces` (both by candidate contact); does nothing when empty.
+    /// Each gamma is its own row's work: from [`RowSplit`]'s size on, the rows run in two
+    /// halves on two threads (the same values).
     pub fn apply(&self, forces: &[Real], gammas: &mut [Real]) {
-        for (c, g) in gammas.iter_mut().enumerate().take(self.own.len()) {
-            let (a, b) = (self.row_ptr[c], self.row_ptr[c + 1]);
-            *g = self.own[c] * forces[c]
-                + self.cols[a..b]
-                    .iter()
-                    .zip(&self.values[a..b])
-                    .map(|(k, w)| w * forces[*k as usize])
-                    .sum::<Real>();
-        }
+        let n = self.own.len().min(gammas.len());
+        let rows = |first: usize, out: &mut [Real]| {
+            for (c, g) in (first..).zip(out) {
+                let (a, b) = (self.row_ptr[c], self.row_ptr[c + 1]);
+                *g = self.own[c] * forces[c]
+                    + self.cols[a..b]
+                        .iter()
+                        .zip(&self.values[a..b])
+                        .map(|(k, w)| w * forces[*k as usize])
+                        .sum::<Real>();
+            }
+        };
+        let mid = n / 2;
+        let (lo, hi) = gammas[..n].split_at_mut(mid);
+        both_if(
+            n >= RowSplit::default().from,
+            || rows(0, lo),
+            || rows(mid, hi),
+        );
     }
 
     fn clear(&mut self) {
@@ -422,46 +435,39 @@ impl NonlocalLayout {
         };
         // A residual alone skips every derivative.
         let jacobian = !matches!(sink, Sink::None);
-        // Pass 2: force rows (2a).
-        for (ci, c) in list.contacts().iter().enumerate() {
-            let g = &geo[ci];
-            let i = c.i as usize;
+        // The closed contacts' totals, in the candidates' order; `sound` unless a force is
+        // negative or not a number (the closed sides below then hold every force there is).
+        let mut sound = true;
+        for g in &geo {
             if g.p > 0.0 {
                 tot.force_sum += g.p;
                 tot.closed += 1;
-            }
-            let col_g = off + ci;
-            match c.other {
-                Other::Particle(j) => {
-                    let j = j as usize;
-                    for a in 0..3 {
-                        r[3 * i + a] -= g.p * g.n[a];
-                        r[3 * j + a] += g.p * g.n[a];
-                    }
-                    if !jacobian {
-                        continue;
-                    }
-                    let k = pair_stiffness(tangent, &g.n, g.dist, g.p, g.k);
-                    sink.block(3 * i, 3 * i, &k);
-                    sink.block(3 * j, 3 * j, &k);
-                    sink.block(3 * i, 3 * j, &(-k));
-                    sink.block(3 * j, 3 * i, &(-k));
-                    sink.vec_col(3 * i, col_g, &(-g.n * g.k));
-                    sink.vec_col(3 * j, col_g, &(g.n * g.k));
-                }
-                Other::Wall(_) => {
-                    for a in 0..3 {
-                        r[3 * i + a] -= g.p * g.n[a];
-                    }
-                    if !jacobian {
-                        continue;
-                    }
-                    let k = wall_stiffness(tangent, &g.n, &g.hess, g.p, g.k);
-                    sink.block(3 * i, 3 * i, &k);
-                    sink.vec_col(3 * i, col_g, &(-g.n * g.k));
-                }
+            } else if g.p != 0.0 {
+                sound = false;
             }
         }
+        // A residual reads only the closed contacts of each particle: gathered once, in one
+        // array, rather than looked up through the candidates (and their large records) for
+        // every contact of the particle.
+        let closed = (!jacobian).then(|| self.closed_sides(list, &geo, parallel));
+        // In relaxation's checks (weights asked, no Jacobian), the open candidates no
+        // nonlocal term can close are skipped: how far each particle's loads can raise an
+        // overlap, |gamma| <= sum over its particles of scale bound/(E R) times their load.
+        let want_reach = !jacobian && weights.is_some();
+        let mut load = None;
+        // Pass 2: force rows (2a). A large residual takes each particle's row from its closed
+        // sides (and its load with it), the particles in two halves on two threads; a
+        // contact's force adds to its particles' rows in the candidates' order either way,
+        // so the rows are those of the pass over the candidates, bit for bit.
+        match &closed {
+            Some(closed) if parallel && sound => {
+                load = Some(closed.rows_and_loads(&mut r[..off]));
+            }
+            _ => self.force_rows(list, &geo, r, sink, tangent),
+        }
+        let reach = want_reach
+            .then(|| reach(scene, nl, list, &geo, load))
+            .flatten();
         // Pass 3: gamma rows (2b).
         let sigma = match nl.form() {
             NonlocalForm::SelfTerm => 0.0,
@@ -472,16 +478,6 @@ impl NonlocalLayout {
             w.clear();
             w.own.resize(list.len(), 0.0);
         }
-        // In relaxation's checks (weights asked, no Jacobian), the open candidates no
-        // nonlocal term can close are skipped: how far each particle's loads can raise an
-        // overlap, |gamma| <= sum over its particles of scale bound/(E R) times their load.
-        let reach = (!jacobian && weights.is_some())
-            .then(|| reach(scene, nl, list, &geo))
-            .flatten();
-        // A residual reads only the closed contacts of each particle: gathered once, in one
-        // array, rather than looked up through the candidates (and their large records) for
-        // every contact of the particle.
-        let closed = (!jacobian).then(|| self.closed_sides(list, &geo));
         let rows = GammaRows {
             sides: &self.sides,
             scene,
@@ -517,6 +513,55 @@ impl NonlocalLayout {
             w.row_ptr.push(w.cols.len());
         }
         tot
+    }
+}
+
+impl NonlocalLayout {
+    /// The force rows (2a) of every candidate, in order, into `r`, and their Jacobian
+    /// entries into `sink` (none for a residual).
+    fn force_rows(
+        &self,
+        list: &ContactList,
+        geo: &[Geo],
+        r: &mut [Real],
+        sink: &mut Sink<'_>,
+        tangent: Tangent,
+    ) {
+        let jacobian = !matches!(sink, Sink::None);
+        for (ci, (c, g)) in list.contacts().iter().zip(geo).enumerate() {
+            let i = c.i as usize;
+            let col_g = self.offset + ci;
+            match c.other {
+                Other::Particle(j) => {
+                    let j = j as usize;
+                    for a in 0..3 {
+                        r[3 * i + a] -= g.p * g.n[a];
+                        r[3 * j + a] += g.p * g.n[a];
+                    }
+                    if !jacobian {
+                        continue;
+                    }
+                    let k = pair_stiffness(tangent, &g.n, g.dist, g.p, g.k);
+                    sink.block(3 * i, 3 * i, &k);
+                    sink.block(3 * j, 3 * j, &k);
+                    sink.block(3 * i, 3 * j, &(-k));
+                    sink.block(3 * j, 3 * i, &(-k));
+                    sink.vec_col(3 * i, col_g, &(-g.n * g.k));
+                    sink.vec_col(3 * j, col_g, &(g.n * g.k));
+                }
+                Other::Wall(_) => {
+                    for a in 0..3 {
+                        r[3 * i + a] -= g.p * g.n[a];
+                    }
+                    if !jacobian {
+                        continue;
+                    }
+                    let k = wall_stiffness(tangent, &g.n, &g.hess, g.p, g.k);
+                    sink.block(3 * i, 3 * i, &k);
+                    sink.vec_col(3 * i, col_g, &(-g.n * g.k));
+                }
+            }
+        }
     }
 }
 
@@ -743,73 +788,139 @@ impl GammaRows<'_> {
 }
 
 /// The closed contacts of each particle at one state: (contact, unit direction from the
-/// particle's centre to the contact, force), particle by particle.
+/// particle's centre to the contact, force), particle by particle, in increasing order of
+/// the contact. Gathered from the candidates in one part, or in two (the first and the
+/// second half of the candidates, at the same time): a particle's contacts are then those
+/// of the first part, followed by those of the second.
 struct ClosedSides {
+    first: SidesPart,
+    second: Option<SidesPart>,
+}
+
+/// One part of [`ClosedSides`]: particle p's items at `items[start[p]..start[p + 1]]`.
+struct SidesPart {
     start: Vec<usize>,
     items: Vec<(u32, Vec3, Real)>,
 }
 
-impl ClosedSides {
+impl SidesPart {
     fn of(&self, p: usize) -> &[(u32, Vec3, Real)] {
         &self.items[self.start[p]..self.start[p + 1]]
     }
 }
 
+impl ClosedSides {
+    fn of(&self, p: usize) -> impl Iterator<Item = &(u32, Vec3, Real)> {
+        let second = self.second.as_ref().map_or(&[][..], |s| s.of(p));
+        self.first.of(p).iter().chain(second)
+    }
+
+    /// Each particle's force row (2a) into `r` (three per particle, zeroed) and the sum of
+    /// its contact forces, both in the order of its contacts; the particles in two halves
+    /// on two threads. The rows are those of [`NonlocalLayout::force_rows`] on a residual
+    /// whose every candidate is closed or carries no force: each adds its contacts' forces
+    /// in the same order, and `r + P e` with e = -n is `r - P n` to the bit.
+    fn rows_and_loads(&self, r: &mut [Real]) -> Vec<Real> {
+        let n = r.len() / 3;
+        let mut load = vec![0.0; n];
+        let sums = |first: usize, r: &mut [Real], load: &mut [Real]| {
+            for ((p, r), load) in (first..).zip(r.chunks_exact_mut(3)).zip(load) {
+                r.fill(0.0);
+                for &(_, e, f) in self.of(p) {
+                    for a in 0..3 {
+                        r[a] += f * e[a];
+                    }
+                    *load += f;
+                }
+            }
+        };
+        let mid = n / 2;
+        let (r_lo, r_hi) = r.split_at_mut(3 * mid);
+        let (load_lo, load_hi) = load.split_at_mut(mid);
+        both(|| sums(0, r_lo, load_lo), || sums(mid, r_hi, load_hi));
+        load
+    }
+}
+
 impl NonlocalLayout {
-    /// Gathered in one pass over the candidates in order, each closed one written to both
-    /// its particles (a counting sort): the same items in the same order as walking each
-    /// particle's sides, whose contacts are in increasing order too, without the random
-    /// reads of the candidates' records that walk makes.
-    fn closed_sides(&self, list: &ContactList, geo: &[Geo]) -> ClosedSides {
+    /// Gathered by a counting sort over the candidates in order, each closed one written to
+    /// both its particles: the same items in the same order as walking each particle's
+    /// sides, whose contacts are in increasing order too, without the random reads of the
+    /// candidates' records that walk makes. In two parts at the same time if `halves`.
+    fn closed_sides(&self, list: &ContactList, geo: &[Geo], halves: bool) -> ClosedSides {
         let n = self.sides.len();
-        let mut start = vec![0; n + 1];
-        for (c, g) in list.contacts().iter().zip(geo) {
-            if g.p > 0.0 {
-                start[c.i as usize + 1] += 1;
-                if let Other::Particle(j) = c.other {
-                    start[j as usize + 1] += 1;
+        let part = |range: std::ops::Range<usize>| {
+            let candidates = list.contacts()[range.clone()]
+                .iter()
+                .zip(&geo[range.clone()]);
+            let mut start = vec![0; n + 1];
+            for (c, g) in candidates.clone() {
+                if g.p > 0.0 {
+                    start[c.i as usize + 1] += 1;
+                    if let Other::Particle(j) = c.other {
+                        start[j as usize + 1] += 1;
+                    }
                 }
             }
-        }
-        for p in 0..n {
-            start[p + 1] += start[p];
-        }
-        let mut next = start[..n].to_vec();
-        let mut items = vec![(0, Vec3::zeros(), 0.0); start[n]];
-        for (k, (c, g)) in list.contacts().iter().zip(geo).enumerate() {
-            if g.p > 0.0 {
-                let i = c.i as usize;
-                items[next[i]] = (k as u32, direction(list, geo, k, i).0, g.p);
-                next[i] += 1;
-                if let Other::Particle(j) = c.other {
-                    let j = j as usize;
-                    items[next[j]] = (k as u32, direction(list, geo, k, j).0, g.p);
-                    next[j] += 1;
+            for p in 0..n {
+                start[p + 1] += start[p];
+            }
+            let mut next = start[..n].to_vec();
+            let mut items = vec![(0, Vec3::zeros(), 0.0); start[n]];
+            for (k, (c, g)) in range.zip(candidates) {
+                if g.p > 0.0 {
+                    // n points from j to i: from i (or a wall's particle) the contact is
+                    // at -n, from j at +n.
+                    let i = c.i as usize;
+                    items[next[i]] = (k as u32, -g.n, g.p);
+                    next[i] += 1;
+                    if let Other::Particle(j) = c.other {
+                        let j = j as usize;
+                        items[next[j]] = (k as u32, g.n, g.p);
+                        next[j] += 1;
+                    }
                 }
             }
+            SidesPart { start, items }
+        };
+        let len = list.len();
+        if halves {
+            let (first, second) = both(|| part(0..len / 2), || part(len / 2..len));
+            ClosedSides {
+                first,
+                second: Some(second),
+            }
+        } else {
+            ClosedSides {
+                first: part(0..len),
+                second: None,
+            }
         }
-        ClosedSides { start, items }
     }
 }
 
 /// For each particle, the largest overlap change its contact forces can make through the
-/// nonlocal terms: scale bound / (E R) times the sum of its contact forces; None when the
-/// law gives no finite bound.
+/// nonlocal terms: scale bound / (E R) times the sum of its contact forces (`load`, or summed
+/// here from the candidates in order); None when the law gives no finite bound.
 fn reach(
     scene: &Scene,
     nl: &dyn NonlocalCoupling,
     list: &ContactList,
     geo: &[Geo],
+    load: Option<Vec<Real>>,
 ) -> Option<Vec<Real>> {
-    let mut load = vec![0.0; scene.len()];
-    for (c, g) in list.contacts().iter().zip(geo) {
-        if g.p > 0.0 {
-            load[c.i as usize] += g.p;
-            if let Other::Particle(j) = c.other {
-                load[j as usize] += g.p;
+    let mut load = load.unwrap_or_else(|| {
+        let mut load = vec![0.0; scene.len()];
+        for (c, g) in list.contacts().iter().zip(geo) {
+            if g.p > 0.0 {
+                load[c.i as usize] += g.p;
+                if let Other::Particle(j) = c.other {
+                    load[j as usize] += g.p;
+                }
             }
         }
-    }
+        load
+    });
     let scale = nl.scale();
     for (p, l) in load.iter_mut().enumerate() {
         let pp = particle(scene, p);
@@ -990,5 +1101,45 @@ mod tests {
             let parallel = residual(RowSplit { from: 0, chunk }, threads);
             assert!(parallel == serial, "chunk {chunk}, {threads} threads");
         }
+    }
+
+    /// W P in two halves on two threads gives the values of one pass, and those of the
+    /// rows written out.
+    #[test]
+    fn gamma_weights_apply_in_halves_as_in_one_pass() {
+        let n = RowSplit::default().from + 1_001;
+        let mut w = GammaWeights::default();
+        for c in 0..n {
+            w.row_ptr.push(w.cols.len());
+            for k in 0..(c % 7) {
+                w.cols.push(((c * 31 + k * 977) % n) as u32);
+                w.values.push(1e-9 * ((c + k) as Real).sin());
+            }
+            w.own.push(2e-9 * (c as Real).cos());
+        }
+        w.row_ptr.push(w.cols.len());
+        let forces: Vec<Real> = (0..n).map(|c| 1e-3 * ((c % 13) as Real + 0.5)).collect();
+        let apply = |threads: usize| {
+            let mut gammas = vec![Real::NAN; n];
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .expect("thread pool")
+                .install(|| w.apply(&forces, &mut gammas));
+            gammas
+        };
+        let one = apply(1);
+        let written_out: Vec<Real> = (0..n)
+            .map(|c| {
+                let (a, b) = (w.row_ptr[c], w.row_ptr[c + 1]);
+                let mut g = 0.0;
+                for (k, v) in w.cols[a..b].iter().zip(&w.values[a..b]) {
+                    g += v * forces[*k as usize];
+                }
+                w.own[c] * forces[c] + g
+            })
+            .collect();
+        assert_eq!(one, written_out);
+        assert_eq!(apply(2), one);
     }
 }
