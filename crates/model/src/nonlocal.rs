@@ -446,9 +446,9 @@ impl NonlocalLayout {
                 sound = false;
             }
         }
-        // A residual reads only the closed contacts of each particle: gathered once, in one
-        // array, rather than looked up through the candidates (and their large records) for
-        // every contact of the particle.
+        // A residual reads only the closed contacts of each particle: gathered once (in one
+        // array, or one for each half of the candidates), rather than looked up through the
+        // candidates (and their large records) for every contact of the particle.
         let closed = (!jacobian).then(|| self.closed_sides(list, &geo, parallel));
         // In relaxation's checks (weights asked, no Jacobian), the open candidates no
         // nonlocal term can close are skipped: how far each particle's loads can raise an
