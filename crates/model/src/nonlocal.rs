@@ -450,24 +450,26 @@ impl NonlocalLayout {
         // array, or one for each half of the candidates), rather than looked up through the
         // candidates (and their large records) for every contact of the particle.
         let closed = (!jacobian).then(|| self.closed_sides(list, &geo, parallel));
+        // Pass 2: force rows (2a). A large residual takes each particle's row from its closed
+        // sides (with its load), the particles in two halves on two threads; a contact's
+        // force adds to its particles' rows in the candidates' order either way, so the rows
+        // are those of the pass over the candidates, bit for bit.
+        let fast_rows = parallel && sound && closed.is_some();
+        // The loads only for the fast rows, which take them in the same pass, or for the
+        // reach.
+        let load = closed
+            .as_ref()
+            .filter(|_| fast_rows || weights.is_some())
+            .map(|c| c.rows_and_loads(fast_rows.then_some(&mut r[..off]), parallel));
+        if !fast_rows {
+            self.force_rows(list, &geo, r, sink, tangent);
+        }
         // In relaxation's checks (weights asked, no Jacobian), the open candidates no
         // nonlocal term can close are skipped: how far each particle's loads can raise an
         // overlap, |gamma| <= sum over its particles of scale bound/(E R) times their load.
-        let want_reach = !jacobian && weights.is_some();
-        let mut load = None;
-        // Pass 2: force rows (2a). A large residual takes each particle's row from its closed
-        // sides (and its load with it), the particles in two halves on two threads; a
-        // contact's force adds to its particles' rows in the candidates' order either way,
-        // so the rows are those of the pass over the candidates, bit for bit.
-        match &closed {
-            Some(closed) if parallel && sound => {
-                load = Some(closed.rows_and_loads(&mut r[..off]));
-            }
-            _ => self.force_rows(list, &geo, r, sink, tangent),
-        }
-        let reach = want_reach
-            .then(|| reach(scene, nl, list, &geo, load))
-            .flatten();
+        let reach = load
+            .filter(|_| weights.is_some())
+            .and_then(|load| reach(scene, nl, load));
         // Pass 3: gamma rows (2b).
         let sigma = match nl.form() {
             NonlocalForm::SelfTerm => 0.0,
@@ -514,9 +516,7 @@ impl NonlocalLayout {
         }
         tot
     }
-}
 
-impl NonlocalLayout {
     /// The force rows (2a) of every candidate, in order, into `r`, and their Jacobian
     /// entries into `sink` (none for a residual).
     fn force_rows(
@@ -815,29 +815,46 @@ impl ClosedSides {
         self.first.of(p).iter().chain(second)
     }
 
-    /// Each particle's force row (2a) into `r` (three per particle, zeroed) and the sum of
-    /// its contact forces, both in the order of its contacts; the particles in two halves
-    /// on two threads. The rows are those of [`NonlocalLayout::force_rows`] on a residual
-    /// whose every candidate is closed or carries no force: each adds its contacts' forces
-    /// in the same order, and `r + P e` with e = -n is `r - P n` to the bit.
-    fn rows_and_loads(&self, r: &mut [Real]) -> Vec<Real> {
-        let n = r.len() / 3;
+    /// The sum of each particle's contact forces, in the order of its contacts, and, if
+    /// `r` is given, its force row (2a) there (three per particle, zeroed); the particles
+    /// in two halves on two threads if `halves`. The rows are those of
+    /// [`NonlocalLayout::force_rows`] on a residual whose every candidate is closed or
+    /// carries no force: each adds its contacts' forces in the same order, and `r + P e`
+    /// with e = -n is `r - P n` to the bit.
+    fn rows_and_loads(&self, r: Option<&mut [Real]>, halves: bool) -> Vec<Real> {
+        let n = self.first.start.len() - 1;
         let mut load = vec![0.0; n];
-        let sums = |first: usize, r: &mut [Real], load: &mut [Real]| {
-            for ((p, r), load) in (first..).zip(r.chunks_exact_mut(3)).zip(load) {
-                r.fill(0.0);
-                for &(_, e, f) in self.of(p) {
-                    for a in 0..3 {
-                        r[a] += f * e[a];
+        let sums = |first: usize, mut r: Option<&mut [Real]>, load: &mut [Real]| {
+            for (p, load) in (first..).zip(load) {
+                let row = r.as_deref_mut().map(|r| &mut r[3 * (p - first)..][..3]);
+                match row {
+                    Some(row) => {
+                        row.fill(0.0);
+                        for &(_, e, f) in self.of(p) {
+                            for a in 0..3 {
+                                row[a] += f * e[a];
+                            }
+                            *load += f;
+                        }
                     }
-                    *load += f;
+                    None => self.of(p).for_each(|&(_, _, f)| *load += f),
                 }
             }
         };
         let mid = n / 2;
-        let (r_lo, r_hi) = r.split_at_mut(3 * mid);
+        let (r_lo, r_hi) = match r {
+            Some(r) => {
+                let (lo, hi) = r.split_at_mut(3 * mid);
+                (Some(lo), Some(hi))
+            }
+            None => (None, None),
+        };
         let (load_lo, load_hi) = load.split_at_mut(mid);
-        both(|| sums(0, r_lo, load_lo), || sums(mid, r_hi, load_hi));
+        both_if(
+            halves,
+            || sums(0, r_lo, load_lo),
+            || sums(mid, r_hi, load_hi),
+        );
         load
     }
 }
@@ -869,14 +886,12 @@ impl NonlocalLayout {
             let mut items = vec![(0, Vec3::zeros(), 0.0); start[n]];
             for (k, (c, g)) in range.zip(candidates) {
                 if g.p > 0.0 {
-                    // n points from j to i: from i (or a wall's particle) the contact is
-                    // at -n, from j at +n.
                     let i = c.i as usize;
-                    items[next[i]] = (k as u32, -g.n, g.p);
+                    items[next[i]] = (k as u32, direction_of(c, g, i).0, g.p);
                     next[i] += 1;
                     if let Other::Particle(j) = c.other {
                         let j = j as usize;
-                        items[next[j]] = (k as u32, g.n, g.p);
+                        items[next[j]] = (k as u32, direction_of(c, g, j).0, g.p);
                         next[j] += 1;
                     }
                 }
@@ -900,27 +915,9 @@ impl NonlocalLayout {
 }
 
 /// For each particle, the largest overlap change its contact forces can make through the
-/// nonlocal terms: scale bound / (E R) times the sum of its contact forces (`load`, or summed
-/// here from the candidates in order); None when the law gives no finite bound.
-fn reach(
-    scene: &Scene,
-    nl: &dyn NonlocalCoupling,
-    list: &ContactList,
-    geo: &[Geo],
-    load: Option<Vec<Real>>,
-) -> Option<Vec<Real>> {
-    let mut load = load.unwrap_or_else(|| {
-        let mut load = vec![0.0; scene.len()];
-        for (c, g) in list.contacts().iter().zip(geo) {
-            if g.p > 0.0 {
-                load[c.i as usize] += g.p;
-                if let Other::Particle(j) = c.other {
-                    load[j as usize] += g.p;
-                }
-            }
-        }
-        load
-    });
+/// nonlocal terms: scale bound / (E R) times `load`, the sum of its contact forces; None
+/// when the law gives no finite bound.
+fn reach(scene: &Scene, nl: &dyn NonlocalCoupling, mut load: Vec<Real>) -> Option<Vec<Real>> {
     let scale = nl.scale();
     for (p, l) in load.iter_mut().enumerate() {
         let pp = particle(scene, p);
@@ -936,12 +933,16 @@ fn reach(
 /// Unit direction from the centre of particle `p` to contact `k`, and the other particle of
 /// the contact (None for a wall).
 fn direction(list: &ContactList, geo: &[Geo], k: usize, p: usize) -> (Vec3, Option<usize>) {
-    let c = &list.contacts()[k];
+    direction_of(&list.contacts()[k], &geo[k], p)
+}
+
+/// [`direction`] of the candidate `c` with the geometry `g`.
+fn direction_of(c: &Contact, g: &Geo, p: usize) -> (Vec3, Option<usize>) {
     match c.other {
         // n points from j to i; from i the contact is at -n, from j at +n.
-        Other::Particle(j) if c.i as usize == p => (-geo[k].n, Some(j as usize)),
-        Other::Particle(_) => (geo[k].n, Some(c.i as usize)),
-        Other::Wall(_) => (-geo[k].n, None),
+        Other::Particle(j) if c.i as usize == p => (-g.n, Some(j as usize)),
+        Other::Particle(_) => (g.n, Some(c.i as usize)),
+        Other::Wall(_) => (-g.n, None),
     }
 }
 
